@@ -1,0 +1,1 @@
+"""One module per ``planeseg`` sub-command (see planesegnet/cli.py for the protocol)."""

@@ -1,0 +1,30 @@
+"""Shared fixtures. Real third-party frames live in ../shared/data/real (never copied into the repo);
+tests that need them skip cleanly where that folder is absent."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+REAL_DATA = Path(os.environ.get("PLANESEG_REAL_DATA", REPO.parent / "shared" / "data" / "real"))
+
+torch.set_num_threads(min(2, os.cpu_count() or 1))
+
+
+@pytest.fixture(scope="session")
+def real_data() -> Path:
+    """../shared/data/real, or skip."""
+    if not REAL_DATA.is_dir():
+        pytest.skip(f"real data folder {REAL_DATA} is absent")
+    return REAL_DATA
+
+
+def real_dir(name: str) -> Path:
+    """One folder of ../shared/data/real, or skip."""
+    p = REAL_DATA / name
+    if not p.is_dir():
+        pytest.skip(f"real data folder {p} is absent")
+    return p
