@@ -1,0 +1,84 @@
+"""ProtoNet, the shared prediction head, and YOLACT's auxiliary semantic head."""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+class ProtoNet(nn.Module):
+    """P3 -> k prototype masks (ReLU), at stride 8, or 4 with ``upsample`` (YOLACT: 3 convs, ×2, 1 conv, 1×1 to k).
+
+    forward: (B, C, H3, W3) -> (B, Hp, Wp, k)   (channels last: rows of P in M = σ(P Cᵀ))
+    """
+
+    def __init__(self, in_channels: int, *, channels: int = 256, num_convs: int = 3, num_prototypes: int = 32,
+                 upsample: bool = True):
+        super().__init__()
+        layers = []
+        c = in_channels
+        for _ in range(num_convs):
+            layers += [nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)]
+            c = channels
+        self.pre = nn.Sequential(*layers)
+        self.upsample = upsample
+        self.post = nn.Sequential(nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)) if upsample else None
+        self.project = nn.Conv2d(channels if upsample else c, num_prototypes, 1)
+        self.stride_factor = 2 if upsample else 1
+
+    def forward(self, p3: torch.Tensor) -> torch.Tensor:
+        x = self.pre(p3)
+        if self.upsample:
+            x = F.interpolate(x, size=(x.shape[-2] * 2, x.shape[-1] * 2), mode="bilinear", align_corners=False)
+            x = self.post(x)
+        x = F.relu(self.project(x))
+        return x.permute(0, 2, 3, 1)  # (B, k, Hp, Wp) -> (B, Hp, Wp, k)
+
+
+class PredictionHead(nn.Module):
+    """Shared across P3..P7: a 3×3 tower, then 3×3 convs to box deltas (4), class logits (C + 1, background first)
+    and mask coefficients (k, tanh) for each of ``num_anchors`` anchors per location.
+
+    forward: list of (B, C_fpn, H_l, W_l) -> box (B, A, 4), class (B, A, C+1), coefficients (B, A, k),
+    with A = Σ_l H_l·W_l·num_anchors, ordered level, row, column, anchor (as generate_anchors).
+    """
+
+    def __init__(self, in_channels: int, *, channels: int = 256, num_convs: int = 1, num_anchors: int = 9,
+                 num_classes: int = 1, num_prototypes: int = 32):
+        super().__init__()
+        layers = []
+        c = in_channels
+        for _ in range(num_convs):
+            layers += [nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)]
+            c = channels
+        self.tower = nn.Sequential(*layers)
+        self.num_anchors, self.num_classes, self.num_prototypes = num_anchors, num_classes, num_prototypes
+        self.box = nn.Conv2d(c, num_anchors * 4, 3, padding=1)
+        self.cls = nn.Conv2d(c, num_anchors * (num_classes + 1), 3, padding=1)
+        self.coef = nn.Conv2d(c, num_anchors * num_prototypes, 3, padding=1)
+
+    @staticmethod
+    def _flatten(x: torch.Tensor, per_anchor: int) -> torch.Tensor:
+        b = x.shape[0]
+        # (B, A·K, H, W) -> (B, H, W, A·K) -> (B, H·W·A, K)
+        return x.permute(0, 2, 3, 1).reshape(b, -1, per_anchor)
+
+    def forward(self, features: list[torch.Tensor]):
+        boxes, classes, coefs = [], [], []
+        for f in features:
+            x = self.tower(f)
+            boxes.append(self._flatten(self.box(x), 4))
+            classes.append(self._flatten(self.cls(x), self.num_classes + 1))
+            coefs.append(self._flatten(self.coef(x), self.num_prototypes))
+        return torch.cat(boxes, 1), torch.cat(classes, 1), torch.tanh(torch.cat(coefs, 1))
+
+
+class SemanticHead(nn.Module):
+    """1×1 conv on P3 -> per-class logits (B, C, H3, W3); YOLACT's auxiliary loss, used in training only."""
+
+    def __init__(self, in_channels: int, num_classes: int = 1):
+        super().__init__()
+        self.conv = nn.Conv2d(in_channels, num_classes, 1)
+
+    def forward(self, p3: torch.Tensor) -> torch.Tensor:
+        return self.conv(p3)

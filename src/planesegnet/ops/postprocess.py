@@ -1,0 +1,73 @@
+"""From raw network outputs to Planes: decode, score filter, top-k, suppression, mask assembly, upsampling.
+
+Split in two so each stage can be timed and reused:
+    detect()    -> Detections in network-input pixels (cheap: only boxes, scores and coefficients)
+    assemble()  -> Planes at the original image size (only the kept detections are assembled and upsampled)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..structures import Planes
+from .boxes import decode_boxes
+from .letterbox import Letterbox
+from .masks import assemble_mask_logits, paste_masks
+from .nms import suppress
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Kept detections of one image, in network-input pixels. boxes (n, 4) xyxy, scores (n,), coefficients (n, k)."""
+    boxes: torch.Tensor
+    scores: torch.Tensor
+    coefficients: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
+
+
+def detect(box_deltas: torch.Tensor, class_logits: torch.Tensor, coefficients: torch.Tensor, anchors: torch.Tensor,
+           *, nms: str = "ff", conf_threshold: float = 0.05, top_k: int = 200, max_detections: int = 100,
+           iou_threshold: float = 0.5, iou_low: float = 0.5, iou_high: float = 0.9, similarity: float = 0.8,
+           input_size: tuple[int, int] | None = None) -> Detections:
+    """One image. box_deltas (A, 4), class_logits (A, C+1), coefficients (A, k), anchors (A, 4) cxcywh.
+
+    Score = softmax plane probability (the best non-background class for C > 1). Candidates below
+    ``conf_threshold`` are dropped, the ``top_k`` best are decoded and suppressed, ``max_detections`` are kept.
+    """
+    probs = torch.softmax(class_logits.float(), dim=-1)[:, 1:]
+    scores = probs.max(dim=1).values
+    candidates = torch.nonzero(scores > conf_threshold).squeeze(1)
+    if candidates.numel() > top_k:
+        candidates = candidates[torch.topk(scores[candidates], top_k, sorted=False).indices]
+    boxes = decode_boxes(box_deltas[candidates].float(), anchors[candidates])
+    if input_size is not None:
+        h, w = input_size
+        boxes[:, 0::2] = boxes[:, 0::2].clamp(0, w)
+        boxes[:, 1::2] = boxes[:, 1::2].clamp(0, h)
+    cand_scores = scores[candidates]
+    cand_coef = coefficients[candidates].float()
+    keep = suppress(nms, boxes, cand_scores, cand_coef, iou_threshold=iou_threshold, iou_low=iou_low,
+                    iou_high=iou_high, similarity=similarity, top_k=top_k)[:max_detections]
+    return Detections(boxes[keep], cand_scores[keep], cand_coef[keep])
+
+
+def assemble(detections: Detections, prototypes: torch.Tensor, letterbox: Letterbox, *, proto_stride: int,
+             mask_threshold: float = 0.5, score_threshold: float = 0.0) -> Planes:
+    """Masks σ(P Cᵀ) of the kept detections, upsampled straight to the original image, cropped by box, thresholded.
+
+    prototypes (Hp, Wp, k) for this image -> Planes at (letterbox.height, letterbox.width).
+    Detections at or below ``score_threshold`` are dropped first (so they are never upsampled).
+    """
+    sel = detections.scores > score_threshold
+    boxes_in = detections.boxes[sel]
+    coef = detections.coefficients[sel]
+    scores = detections.scores[sel]
+    boxes = letterbox.boxes_to_image(boxes_in)
+    logits = assemble_mask_logits(prototypes.float(), coef)  # (n, Hp, Wp)
+    step = (letterbox.scale_y / proto_stride, letterbox.scale_x / proto_stride)
+    masks = paste_masks(logits, boxes, image_size=(letterbox.height, letterbox.width), step=step,
+                        threshold=mask_threshold)
+    return Planes(masks=masks, boxes=boxes, scores=scores, coefficients=coef)
