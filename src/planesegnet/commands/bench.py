@@ -66,6 +66,8 @@ def run(args) -> int:
         print(f"{k:<18} {v['median']:>10.2f} {v['p10']:>8.2f} {v['p90']:>8.2f}")
     print(f"end to end: {result['fps']:.1f} FPS; {result['gflop']:.2f} GFLOP; matmul {result['matmul_gflops']:.1f} "
           f"GFLOP/s -> arithmetic limit {result['limit_ms']:.1f} ms; limit fraction {result['limit_fraction']:.3f} "
-          f"(network alone {result['network_limit_fraction']:.3f}); FF-NMS - Fast NMS at n=200: "
+          f"(network alone {result['network_limit_fraction']:.3f}); achieved {result['achieved_gflops']:.0f} GFLOP/s "
+          f"vs a large 3x3 conv's {result['conv_gflops']:.0f} (fraction {result['conv_limit_fraction']:.3f}); "
+          f"FF-NMS - Fast NMS at n=200: "
           f"{result['ff_minus_fast_nms_ms']:.3f} ms")
     return 0

@@ -37,6 +37,16 @@ def matmul_gflops(*, n: int = 2048, repeats: int = 10) -> float:
     return 2 * n ** 3 / (statistics.median(times) / 1000.0) / 1e9
 
 
+def conv_gflops(*, channels: int = 256, size: int = 96, repeats: int = 10) -> float:
+    """Sustained fp32 rate of a large 3×3 convolution (channels_last, oneDNN): on some CPUs (MKL's sgemm on AMD)
+    convolutions run well above torch.mm, so this is the better estimate of what a CNN can reach."""
+    conv = torch.nn.Conv2d(channels, channels, 3, padding=1, bias=False).to(memory_format=torch.channels_last)
+    x = torch.randn(1, channels, size, size).contiguous(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        times = _timeit(lambda: conv(x), repeats=repeats, warmup=2)
+    return 2 * channels * channels * 9 * size * size / (statistics.median(times) / 1000.0) / 1e9
+
+
 def count_gflop(network: torch.nn.Module, x: torch.Tensor) -> float:
     """GFLOP of one forward, 2 × multiply-accumulates, as torch.utils.flop_counter counts them."""
     from torch.utils.flop_counter import FlopCounterMode
@@ -112,6 +122,7 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
 
     gflop = count_gflop(net, x)
     rate = matmul_gflops()
+    conv_rate = conv_gflops()
     limit_ms = gflop / rate * 1000.0
     total = ms["total"]["median"]
     return {
@@ -127,6 +138,9 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
         "limit_ms": round(limit_ms, 3),
         "limit_fraction": round(limit_ms / total, 4),
         "network_limit_fraction": round(limit_ms / ms["network"]["median"], 4),
+        "conv_gflops": round(conv_rate, 2),
+        "conv_limit_fraction": round(gflop / conv_rate * 1000.0 / total, 4),
+        "achieved_gflops": round(gflop / total * 1000.0, 2),
         "ff_minus_fast_nms_ms": round(ms["ff_nms_n200"]["median"] - ms["fast_nms_n200"]["median"], 4),
         "detections_in_total": len(det),
         "threads": torch.get_num_threads(),
