@@ -1,0 +1,81 @@
+"""``planeseg synth``: procedural indoor RGB-D frames with exact plane ground truth."""
+from __future__ import annotations
+
+import re
+import time
+
+from ..errors import InputError
+
+HELP = "Render procedural indoor RGB-D frames with exact plane instance ground truth (generic RGB-D + COCO)."
+
+EXAMPLES = """\
+  planeseg synth synth-data --count 100 --seed 0 --size 320x240
+      100 frames into synth-data/: rgb/, depth/ (mm), depth_clean/, labels/, intrinsics.json, annotations.json
+  planeseg synth /data/synth-train --count 20000 --seed 1 --size 640x480 --workers 8
+  planeseg synth synth-val --count 500 --seed 2 --size 320x240 --focal 260
+      a validation set: a different seed never repeats frames of another seed
+  planeseg label --rgbd synth-val --out synth-val-labelled
+      label the synthetic depth with NDT-RANSAC and compare with synth-val/annotations.json
+"""
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("out", metavar="DIR", help="output folder (created; files of the same names are replaced)")
+    # numbers are parsed in run() so that a bad value gives the one-line error of every other failure
+    parser.add_argument("--count", default="100", metavar="N", help="number of frames (default 100)")
+    parser.add_argument("--seed", default="0", metavar="S",
+                        help="dataset seed, >= 0 (default 0); frame i uses SeedSequence([S, i])")
+    parser.add_argument("--size", default="320x240", metavar="WxH", help="image size in pixels (default 320x240)")
+    parser.add_argument("--workers", default="1", metavar="N", help="worker processes (default 1)")
+    parser.add_argument("--focal", default=None, metavar="PX", help="focal length fx = fy in pixels (default 0.9*W)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _int(name: str, text: str, minimum: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise InputError(f"{name} {text!r}: expected an integer") from None
+    if value < minimum:
+        raise InputError(f"{name} {value}: must be at least {minimum}")
+    return value
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'320x240' -> (320, 240)."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not m:
+        raise InputError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 320x240")
+    w, h = int(m.group(1)), int(m.group(2))
+    if w < 8 or h < 8 or w > 8192 or h > 8192:
+        raise InputError(f"--size {text!r}: width and height must be between 8 and 8192")
+    return w, h
+
+
+def run(args) -> int:
+    count = _int("--count", args.count, 1)
+    seed = _int("--seed", args.seed, 0)
+    workers = _int("--workers", args.workers, 1)
+    width, height = parse_size(args.size)
+    focal = None
+    if args.focal is not None:
+        try:
+            focal = float(args.focal)
+        except ValueError:
+            raise InputError(f"--focal {args.focal!r}: expected a number of pixels") from None
+        if not focal > 0:
+            raise InputError(f"--focal {args.focal!r}: must be positive")
+    from pathlib import Path
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    from ..synth import generate_dataset
+
+    start = time.perf_counter()
+    generate_dataset(out, count=count, seed=seed, width=width, height=height, workers=workers,
+                     progress=not args.quiet, focal_px=focal)
+    seconds = time.perf_counter() - start
+    print(f"wrote {count} frames {width}x{height} to {out}/ (annotations.json, rgb/, depth/, depth_clean/, labels/) "
+          f"in {seconds:.1f} s")
+    return 0
