@@ -1,0 +1,99 @@
+"""``planeseg label``: RGB-D frames -> plane instance annotations (NDT-RANSAC)."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import InputError
+
+HELP = "label RGB-D frames with plane instances (NDT-RANSAC) -> COCO annotations.json + label maps"
+
+EXAMPLES = """\
+  planeseg label --rgbd recordings/room1 --out labels/room1
+      generic layout: rgb/, depth/ (uint16), intrinsics.json with depth_scale
+  planeseg label --rgbd rgbd_dataset_freiburg1_desk --out tum_fr1_desk --format tum --workers 4
+  planeseg label --rgbd nyu_depth_v2_labeled.mat --out nyu_planes --format nyu
+  planeseg label --rgbd area_1/data --out s2d3ds/area_1 --format 2d3ds --shard 3/16 --resume
+      machine 3 of 16 (0-based); each writes OUT/frames/ and its annotations.shard-3-of-16.json; rerun
+      'planeseg label --rgbd ... --out ... --resume' (no --shard) afterwards to assemble annotations.json
+  planeseg label --rgbd scans/scene0000_00 --out sc0 --format scannet --param pixel_distance_sigma=3
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rgbd", required=True, metavar="DIR", help="RGB-D dataset folder (or a .mat / .npz file)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--format", default="auto",
+                   choices=["auto", "generic", "tum", "nyu", "scannet", "2d3ds", "planenet"],
+                   help="dataset layout (default: detect)")
+    p.add_argument("--workers", type=int, default=1, metavar="N", help="processes to use (default 1)")
+    p.add_argument("--shard", metavar="i/n", help="label only frames k with k %% n == i (0 <= i < n)")
+    p.add_argument("--resume", action="store_true", help="skip frames already labelled in --out")
+    p.add_argument("--camera", choices=["fr1", "fr2", "fr3"], help="TUM camera, if the folder name does not say")
+    p.add_argument("--depth-scale", type=float, help="generic layout: override intrinsics.json depth_scale")
+    p.add_argument("--seed", type=int, default=0, help="RANSAC seed (mixed with each frame name)")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a labeller parameter (see planesegnet.labelling.NDTRansacParams), repeatable")
+    p.add_argument("--limit", type=int, metavar="N", help="only the first N frames of the dataset")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _parse_params(items, seed):
+    from dataclasses import fields
+
+    from ..labelling import NDTRansacParams
+
+    defaults = NDTRansacParams()
+    types = {f.name: type(getattr(defaults, f.name)) for f in fields(defaults)}
+    changes = {"seed": seed}
+    for item in items:
+        if "=" not in item:
+            raise InputError(f"--param {item!r}: expected KEY=VALUE")
+        key, value = item.split("=", 1)
+        if key not in types:
+            raise InputError(f"--param {key}: unknown parameter (have {', '.join(sorted(types))})")
+        t = types[key]
+        try:
+            if t is bool:
+                if value.lower() not in ("1", "0", "true", "false", "yes", "no"):
+                    raise ValueError(value)
+                changes[key] = value.lower() in ("1", "true", "yes")
+            elif t is tuple:
+                changes[key] = tuple(float(x) for x in value.split(","))
+            else:
+                changes[key] = t(value)
+        except ValueError:
+            raise InputError(f"--param {key}={value}: expected a {t.__name__}") from None
+    return defaults.replace(**changes).validate()
+
+
+def run(args) -> int:
+    from ..labelling.runner import label_dataset, parse_shard
+
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    shard = parse_shard(args.shard)
+    params = _parse_params(args.param, args.seed)
+    options = {}
+    if args.camera:
+        if args.format not in ("tum", "auto"):
+            raise InputError("--camera applies to --format tum only")
+        options["camera"] = args.camera
+    if args.depth_scale is not None:
+        options["depth_scale"] = args.depth_scale
+    summary = label_dataset(args.rgbd, args.out, format=args.format, workers=args.workers, shard=shard,
+                            resume=args.resume, params=params, progress=not args.quiet, limit=args.limit,
+                            reader_options=options)
+    for name, message in summary.failed:
+        print(f"planeseg label: {name}: {message}", file=sys.stderr)
+    done = summary.labelled + summary.skipped
+    print(f"labelled {summary.labelled} frame(s), skipped {summary.skipped} already done, "
+          f"{len(summary.failed)} failed, of {summary.selected} in this run ({summary.seconds:.1f} s)")
+    if summary.shard_annotations:
+        print(f"shard annotations: {summary.shard_annotations}")
+    if summary.annotations:
+        print(f"annotations: {summary.annotations}")
+    elif done == summary.selected:
+        print("annotations.json not written yet: other shards are not finished (rerun with --resume and no "
+              "--shard once they are)")
+    return 1 if summary.failed else 0

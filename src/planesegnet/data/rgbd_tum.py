@@ -1,0 +1,143 @@
+"""TUM RGB-D benchmark sequences (Sturm et al., IROS 2012).
+
+Layout: ``rgb.txt`` and ``depth.txt`` ("timestamp path" per line, '#' comments), the images they name
+(640×480; depth uint16 with metres = raw / 5000, 0 = missing, registered to the RGB camera), and optionally
+``groundtruth.txt`` ("timestamp tx ty tz qx qy qz qw", camera-to-world).
+
+Depth and RGB frames are associated one-to-one by nearest timestamp within ``max_time_difference_s``
+(as TUM's associate.py does). Intrinsics: the per-camera calibration ``fr1``/``fr2``/``fr3`` given by
+``camera=``, else an ``intrinsics.json`` in the folder, else the ``freiburgN`` / ``frN`` in the folder name.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..errors import InputError
+from ..utils.io import read_depth_png, read_rgb
+from .rgbd import Intrinsics, RGBDFrame, RGBDReader, load_intrinsics_json, quaternion_pose, safe_stem
+
+TUM_DEPTH_SCALE = 5000.0
+# TUM's published RGB calibrations (fx, fy, cx, cy) at 640×480; the depth is registered to these
+TUM_INTRINSICS = {
+    "fr1": Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480),
+    "fr2": Intrinsics(520.9, 521.0, 325.1, 249.7, 640, 480),
+    "fr3": Intrinsics(535.4, 539.2, 320.1, 247.6, 640, 480),
+}
+
+
+def read_tum_list(path: Path) -> list[tuple[float, list[str]]]:
+    """A TUM list file -> [(timestamp, [fields...])], skipping comments and blank lines."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    rows = []
+    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split()
+        try:
+            rows.append((float(parts[0]), parts[1:]))
+        except (ValueError, IndexError):
+            raise InputError(f"{path}:{lineno}: expected 'timestamp ...', got {line!r}") from None
+    return rows
+
+
+def associate(t_a: np.ndarray, t_b: np.ndarray, max_difference: float) -> list[tuple[int, int]]:
+    """One-to-one nearest-timestamp association: pairs (i, j) with |t_a[i] - t_b[j]| < max_difference,
+    closest pairs first (each index used once), returned sorted by i."""
+    t_a = np.asarray(t_a, np.float64)
+    t_b = np.asarray(t_b, np.float64)
+    if len(t_a) == 0 or len(t_b) == 0:
+        return []
+    order_b = np.argsort(t_b)
+    sb = t_b[order_b]
+    # candidate partners: the two neighbours of each t_a in the sorted t_b
+    pos = np.searchsorted(sb, t_a)
+    cand_i, cand_j, diff = [], [], []
+    for off in (-1, 0):
+        j = np.clip(pos + off, 0, len(sb) - 1)
+        d = np.abs(sb[j] - t_a)
+        ok = d < max_difference
+        cand_i.append(np.nonzero(ok)[0])
+        cand_j.append(order_b[j[ok]])
+        diff.append(d[ok])
+    ci, cj, cd = np.concatenate(cand_i), np.concatenate(cand_j), np.concatenate(diff)
+    used_a, used_b, pairs = set(), set(), []
+    for k in np.argsort(cd, kind="stable"):
+        i, j = int(ci[k]), int(cj[k])
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+def tum_camera_from_name(path: Path) -> Optional[str]:
+    """'fr1' / 'fr2' / 'fr3' from a folder name like rgbd_dataset_freiburg1_xyz or fr2_desk, else None."""
+    for part in reversed(Path(path).resolve().parts):
+        m = re.search(r"(?:freiburg|(?<![a-z])fr)([123])(?![0-9])", part.lower())
+        if m:
+            return f"fr{m.group(1)}"
+    return None
+
+
+class TUMReader(RGBDReader):
+    format = "tum"
+
+    def __init__(self, root, *, camera: Optional[str] = None, intrinsics=None,
+                 max_time_difference_s: float = 0.02, depth_scale: float = TUM_DEPTH_SCALE):
+        super().__init__(root)
+        root = self.root
+        if intrinsics is not None:
+            self.intrinsics = Intrinsics.from_any(intrinsics)
+        elif camera is not None:
+            if camera not in TUM_INTRINSICS:
+                raise InputError(f"TUM camera must be one of {', '.join(TUM_INTRINSICS)}, got {camera!r}")
+            self.intrinsics = TUM_INTRINSICS[camera]
+        elif (root / "intrinsics.json").is_file():
+            self.intrinsics, _ = load_intrinsics_json(root / "intrinsics.json")
+        else:
+            cam = tum_camera_from_name(root)
+            if cam is None:
+                raise InputError(f"{root}: cannot tell which TUM camera (fr1/fr2/fr3) recorded this; name the "
+                                 "folder like rgbd_dataset_freiburg1_xyz, add an intrinsics.json, or pass camera=")
+            self.intrinsics = TUM_INTRINSICS[cam]
+        self.depth_scale = float(depth_scale)
+        rgb_rows = read_tum_list(root / "rgb.txt")
+        depth_rows = read_tum_list(root / "depth.txt")
+        for rows, f in ((rgb_rows, "rgb.txt"), (depth_rows, "depth.txt")):
+            if any(not r[1] for r in rows):
+                raise InputError(f"{root / f}: a line has a timestamp but no file name")
+        pairs = associate([t for t, _ in depth_rows], [t for t, _ in rgb_rows], max_time_difference_s)
+        pairs.sort(key=lambda ij: depth_rows[ij[0]][0])  # frames in time order, whatever the list order
+        self.depth_paths = [root / depth_rows[i][1][0] for i, _ in pairs]
+        self.rgb_paths = [root / rgb_rows[j][1][0] for _, j in pairs]
+        self.timestamps = [depth_rows[i][0] for i, _ in pairs]
+        self.names = [safe_stem(Path(depth_rows[i][1][0]).stem) for i, _ in pairs]
+        if len(set(self.names)) != len(self.names):  # stems should be timestamps; fall back to indices
+            self.names = [f"{k:06d}" for k in range(len(pairs))]
+        self.poses: list[Optional[np.ndarray]] = [None] * len(pairs)
+        gt = root / "groundtruth.txt"
+        if gt.is_file():
+            rows = [r for r in read_tum_list(gt) if len(r[1]) >= 7]
+            matched = associate(self.timestamps, [t for t, _ in rows], max_time_difference_s)
+            for i, j in matched:
+                self.poses[i] = quaternion_pose(*(float(x) for x in rows[j][1][:7]))
+
+    @classmethod
+    def detect(cls, root: Path) -> bool:
+        return (root / "rgb.txt").is_file() and (root / "depth.txt").is_file()
+
+    def load(self, i: int) -> RGBDFrame:
+        depth = read_depth_png(self.depth_paths[i], self.depth_scale)
+        rgb = read_rgb(self.rgb_paths[i])
+        if rgb.shape[:2] != depth.shape:
+            raise InputError(f"{self.rgb_paths[i]}: RGB is {rgb.shape[1]}x{rgb.shape[0]} but "
+                             f"{self.depth_paths[i].name} is {depth.shape[1]}x{depth.shape[0]}")
+        return RGBDFrame(name=self.names[i], depth=depth, intrinsics=self.intrinsics, rgb=rgb,
+                         pose=self.poses[i], timestamp=self.timestamps[i], rgb_path=self.rgb_paths[i],
+                         source=str(self.depth_paths[i]))
