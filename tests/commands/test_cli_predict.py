@@ -158,3 +158,23 @@ def test_folder_mode_skips_bad_images_and_reports(tmp_path, model_file):
         check_outputs(out, f"ok{i}", 60, 40)
     assert not (out / "broken.json").exists() and not (out / "zero.json").exists()
     assert "2 images" in proc.stdout and "2 failed" in proc.stdout
+
+
+def test_predict_with_depth_fits_planes(tmp_path, model_file):
+    from planesegnet.synth import generate_dataset
+
+    data = generate_dataset(tmp_path / "rgbd", count=1, seed=5, width=160, height=120, progress=False)
+    out = tmp_path / "out"
+    planeseg("predict", data / "rgb", "--out", out, "--model", model_file, "--depth", data / "depth",
+             "--intrinsics", data / "intrinsics.json", "--no-progress")
+    record = json.loads((out / "000000.json").read_text())
+    assert record["planes"]
+    fitted = [p["plane"] for p in record["planes"] if p.get("plane") is not None]
+    assert fitted, "no plane could be fitted at all"
+    for n in fitted:
+        assert abs(np.linalg.norm(n[:3]) - 1) < 1e-4 and n[3] >= 0
+    # --depth without intrinsics next to it and without --intrinsics is a clear error
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    proc = planeseg("predict", data / "rgb", "--out", out, "--model", model_file, "--depth", bare, check=False)
+    assert proc.returncode != 0 and "--intrinsics" in proc.stderr
