@@ -58,6 +58,10 @@ class PlaneSegNet:
                               "model (ImageNet backbone); its planes are meaningless", stacklevel=2)
                 path_or_config = "planesegnet_lite"
         p = Path(path_or_config)
+        if p.suffix.lower() == ".onnx":
+            from .engine.onnx_runtime import OnnxPlaneSegNet
+
+            return OnnxPlaneSegNet.from_file(p, overrides=overrides)
         is_model_file = p.suffix in (".safetensors", ".pt", ".pth", ".bin", ".ckpt") or (
             p.is_file() and p.suffix not in (".yaml", ".yml"))
         if is_model_file:
@@ -101,6 +105,8 @@ class PlaneSegNet:
 
     @torch.inference_mode()
     def forward(self, x: torch.Tensor) -> NetworkOutput:
+        # denormal floats (e.g. a dark image through small random weights) are up to 20x slower on x86
+        torch.set_flush_denormal(True)
         return self.network(x)
 
     def detect(self, out: NetworkOutput, index: int = 0, *, nms: Optional[str] = None) -> Detections:

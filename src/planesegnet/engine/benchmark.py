@@ -80,14 +80,20 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
     x, lbs = model.preprocess([image])
     ms: dict[str, dict] = {}
 
+    # the onnx runtime's network is one graph: backbone / fpn / heads_protonet cannot be timed apart there and
+    # are left out of "ms"; "network" is the whole graph in both runtimes
+    runtime = getattr(model, "runtime", "torch")
+    split_stages = all(hasattr(net, part) for part in ("backbone", "fpn", "head", "protonet"))
+
     with torch.inference_mode():
         ms["preprocess"] = _summary(_timeit(lambda: model.preprocess([image]), repeats=repeats, warmup=warmup))
-        feats = net.backbone(x)
-        ms["backbone"] = _summary(_timeit(lambda: net.backbone(x), repeats=repeats, warmup=warmup))
-        pyramid = net.fpn(*feats)
-        ms["fpn"] = _summary(_timeit(lambda: net.fpn(*feats), repeats=repeats, warmup=warmup))
-        ms["heads_protonet"] = _summary(_timeit(lambda: (net.head(pyramid), net.protonet(pyramid[0])),
-                                                repeats=repeats, warmup=warmup))
+        if split_stages:
+            feats = net.backbone(x)
+            ms["backbone"] = _summary(_timeit(lambda: net.backbone(x), repeats=repeats, warmup=warmup))
+            pyramid = net.fpn(*feats)
+            ms["fpn"] = _summary(_timeit(lambda: net.fpn(*feats), repeats=repeats, warmup=warmup))
+            ms["heads_protonet"] = _summary(_timeit(lambda: (net.head(pyramid), net.protonet(pyramid[0])),
+                                                    repeats=repeats, warmup=warmup))
         out = net(x)
         ms["network"] = _summary(_timeit(lambda: net(x), repeats=repeats, warmup=warmup))
         ms["suppression"] = _summary(_timeit(lambda: model.detect(out, 0), repeats=repeats * 3, warmup=warmup))
@@ -120,13 +126,15 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
 
         ms[f"post_{detections}det"] = _summary(_timeit(post_fixed, repeats=repeats * 2, warmup=warmup))
 
-    gflop = count_gflop(net, x)
+    # an exported graph carries the torch network's count (the same arithmetic)
+    gflop = float(net.gflop) if runtime != "torch" and hasattr(net, "gflop") else count_gflop(net, x)
     rate = matmul_gflops()
     conv_rate = conv_gflops()
     limit_ms = gflop / rate * 1000.0
     total = ms["total"]["median"]
     return {
         "model": model.cfg.name,
+        "runtime": runtime,
         "trained": bool(getattr(model, "trained", True)),
         "size": f"{model.cfg.input.width}x{model.cfg.input.height}",
         "image": f"{width}x{height}",
@@ -143,7 +151,7 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
         "achieved_gflops": round(gflop / total * 1000.0, 2),
         "ff_minus_fast_nms_ms": round(ms["ff_nms_n200"]["median"] - ms["fast_nms_n200"]["median"], 4),
         "detections_in_total": len(det),
-        "threads": torch.get_num_threads(),
+        "threads": int(getattr(net, "threads", 0) or torch.get_num_threads()),
         "machine": f"{platform.machine()} {os.cpu_count()} CPUs, {platform.processor() or platform.system()}",
         "torch": torch.__version__,
     }

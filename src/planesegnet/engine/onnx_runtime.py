@@ -1,0 +1,194 @@
+"""The onnxruntime backend: ``PlaneSegNet.from_pretrained(..., runtime="onnx")`` and ``OnnxPlaneSegNet.from_file``.
+
+OnnxPlaneSegNet is a PlaneSegNet whose ``network`` is an ``OnnxGraph``: the exported network (fixed input size,
+outputs box_deltas, class_logits, coefficients, prototypes) run by an onnxruntime InferenceSession, returning the
+same ``NetworkOutput`` of torch tensors as the torch network. Pre-processing (letterboxing, normalisation) and
+post-processing (FF-NMS, mask assembly, upsampling) are the torch runtime's own code, so both runtimes give the
+same planes up to float rounding. See planesegnet.engine.export for why post-processing stays outside the graph.
+
+    model = PlaneSegNet.from_pretrained("model.safetensors", runtime="onnx")   # exports in memory (seconds)
+    model = OnnxPlaneSegNet.from_file("model.onnx")                          # a `planeseg export` file
+    planes = model.predict(rgb)
+
+Threads: onnxruntime's intra-op pool gets ``threads`` (default: torch's thread count, i.e. the cores) and does
+not spin between runs (``session.intra_op.allow_spinning = 0``): spinning workers would steal the cores from the
+numpy/OpenCV post-processing that follows each run.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import replace as dc_replace
+from pathlib import Path
+from typing import Optional, Sequence, Union
+
+import numpy as np
+import torch
+
+from ..api import PlaneSegNet
+from ..config import ModelConfig
+from ..errors import ModelFileError, PlaneSegError
+from ..model.network import NetworkOutput, PlaneSegModel, build_model
+from .export import OUTPUT_NAMES, export_config, export_proto, read_onnx_metadata
+
+
+def session_options(threads: Optional[int] = None):
+    """onnxruntime SessionOptions for low-latency batch-1 inference on ``threads`` cores."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(threads or torch.get_num_threads() or os.cpu_count() or 1)
+    so.inter_op_num_threads = 1  # one graph at a time: parallelism is inside the operators
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    # denormal floats (tiny activations, e.g. of flat or black frames) are 10-100x slower on x86; they change no
+    # result that matters
+    so.add_session_config_entry("session.set_denormal_as_zero", "1")
+    so.log_severity_level = 3  # errors only: no per-session warnings on the user's terminal
+    return so
+
+
+class OnnxGraph:
+    """The exported network in an onnxruntime session; stands where PlaneSegModel stands in a PlaneSegNet.
+
+    __call__(images (B, 3, H, W) float, H × W = the export size) -> NetworkOutput of CPU torch tensors
+    (semantic_logits None). The graph has batch 1; a batch runs image by image.
+    ``geometry`` is a PlaneSegModel of the same config (weights unused: it may live on the meta device) that
+    supplies the anchors and the prototype stride with exactly the torch runtime's arithmetic.
+    """
+
+    training = False
+
+    def __init__(self, model: Union[bytes, str, Path], cfg: ModelConfig, *, geometry: PlaneSegModel,
+                 gflop: float = float("nan"), threads: Optional[int] = None, path: Optional[Path] = None):
+        import onnxruntime as ort
+
+        self.cfg = cfg
+        self.geometry = geometry
+        self.proto_stride = geometry.proto_stride
+        self.gflop = gflop
+        self.path = path
+        self.threads = int(threads or torch.get_num_threads() or 1)
+        source = model if isinstance(model, bytes) else str(model)
+        try:
+            self.session = ort.InferenceSession(source, session_options(self.threads),
+                                                providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own Fail / InvalidGraph / ... types
+            where = path or "the exported graph"
+            raise ModelFileError(f"{where}: onnxruntime cannot load it ({type(e).__name__}: "
+                                 f"{str(e).splitlines()[0] if str(e) else ''})") from None
+        inputs = self.session.get_inputs()
+        names = [o.name for o in self.session.get_outputs()]
+        if len(inputs) != 1 or tuple(names) != OUTPUT_NAMES:
+            raise ModelFileError(f"{path or 'graph'}: expected one input and outputs {OUTPUT_NAMES}, got "
+                                 f"{[i.name for i in inputs]} -> {names}")
+        self.input_name = inputs[0].name
+        shape = inputs[0].shape
+        expected = [1, 3, cfg.input.height, cfg.input.width]
+        if list(shape) != expected:
+            raise ModelFileError(f"{path or 'graph'}: input shape {shape} does not match the embedded config "
+                                 f"({expected})")
+        anchors = self.session.get_outputs()[0].shape[1]
+        if anchors != self.anchors(cfg.input.height, cfg.input.width).shape[0]:
+            raise ModelFileError(f"{path or 'graph'}: {anchors} anchors in the graph, but the config gives "
+                                 f"{self.anchors(cfg.input.height, cfg.input.width).shape[0]}")
+
+    def anchors(self, height: int, width: int, device=None) -> torch.Tensor:
+        """(A, 4) cx, cy, w, h in input pixels (PlaneSegModel.anchors)."""
+        return self.geometry.anchors(height, width, device=device)
+
+    def run_numpy(self, images: np.ndarray) -> list[np.ndarray]:
+        """images (1, 3, H, W) float32 C-contiguous -> [box_deltas, class_logits, coefficients, prototypes]."""
+        return self.session.run(None, {self.input_name: images})
+
+    def __call__(self, images: torch.Tensor) -> NetworkOutput:
+        h, w = self.cfg.input.height, self.cfg.input.width
+        if images.dim() != 4 or tuple(images.shape[1:]) != (3, h, w):
+            raise PlaneSegError(f"the ONNX graph takes (B, 3, {h}, {w}) inputs, got {tuple(images.shape)}")
+        # channels_last -> NCHW contiguous: onnxruntime reads the buffer as dense NCHW
+        x = images.detach().float().cpu().contiguous().numpy()
+        per_image = [self.run_numpy(x[i:i + 1]) for i in range(x.shape[0])]
+        outs = [torch.from_numpy(np.concatenate(parts, 0)) if len(parts) > 1 else torch.from_numpy(parts[0])
+                for parts in zip(*per_image)]
+        return NetworkOutput(*outs)
+
+    # nn.Module-like no-ops so code written for the torch network works unchanged
+    def eval(self) -> "OnnxGraph":
+        return self
+
+    def to(self, *args, **kwargs) -> "OnnxGraph":
+        return self
+
+
+def _geometry(cfg: ModelConfig) -> PlaneSegModel:
+    """A weightless network of ``cfg`` (meta device) for anchors, prototype stride and FLOP counting."""
+    cfg = dc_replace(cfg, backbone=dc_replace(cfg.backbone, pretrained=None))
+    with torch.device("meta"):
+        return build_model(cfg).eval()
+
+
+class OnnxPlaneSegNet(PlaneSegNet):
+    """PlaneSegNet with the network run by onnxruntime; same predict / predict_batch / timed_predict / preprocess /
+    forward / detect / assemble, same outputs. ``runtime`` = "onnx"; ``torch_network`` is the torch network it was
+    exported from (None when loaded from a .onnx file); ``onnx_path`` the file (None when exported in memory)."""
+
+    runtime = "onnx"
+
+    def __init__(self, graph: OnnxGraph, cfg: ModelConfig, *, trained: bool = True, source: str = "",
+                 metadata: Optional[dict] = None, torch_network: Optional[PlaneSegModel] = None):
+        # not PlaneSegNet.__init__: there is no torch network to move or convert
+        self.cfg = cfg
+        self.device = torch.device("cpu")
+        self.network = graph
+        self.torch_network = torch_network
+        self.trained = trained
+        self.source = source
+        self.metadata = metadata or {}
+
+    @property
+    def onnx_path(self) -> Optional[Path]:
+        return self.network.path
+
+    @classmethod
+    def from_torch(cls, model: PlaneSegNet, *, size: Optional[tuple[int, int]] = None,
+                   threads: Optional[int] = None) -> "OnnxPlaneSegNet":
+        """Export ``model``'s network in memory (a few seconds for the lite model) and open it in onnxruntime.
+        size = (width, height), default the model's input size."""
+        cfg = export_config(model.cfg, size)
+        meta = {"trained": bool(model.trained), "source": str(model.source)}
+        proto, gflop = export_proto(model.network, cfg, metadata=meta)
+        graph = OnnxGraph(proto.SerializeToString(), cfg, geometry=model.network, gflop=gflop, threads=threads)
+        return cls(graph, cfg, trained=model.trained, source=model.source, metadata=dict(model.metadata),
+                   torch_network=model.network)
+
+    @classmethod
+    def from_file(cls, path, *, overrides: Sequence[str] = (), threads: Optional[int] = None) -> "OnnxPlaneSegNet":
+        """A .onnx file written by ``planeseg export`` (fp32 or int8). ``overrides`` may change model.post.* only:
+        everything else is fixed in the graph."""
+        from ..api import _apply_overrides
+
+        path = Path(path)
+        cfg, gflop, meta = read_onnx_metadata(path)
+        try:
+            new_cfg = _apply_overrides(cfg, overrides)
+        except ValueError as e:
+            raise PlaneSegError(f"{path}: {e}") from None
+        if dc_replace(new_cfg, post=cfg.post) != cfg:
+            raise PlaneSegError(f"{path}: only model.post.* overrides apply to an ONNX file (the network and its "
+                                f"input size are fixed in the graph); got {list(overrides)}")
+        geometry = _geometry(new_cfg)
+        graph = OnnxGraph(path, new_cfg, geometry=geometry, gflop=gflop, threads=threads, path=path)
+        return cls(graph, new_cfg, trained=bool(meta.get("trained", True)), source=str(path), metadata=meta)
+
+    def save(self, path, *, metadata: Optional[dict] = None) -> Path:
+        if self.torch_network is None:
+            raise ModelFileError(f"{self.source}: an ONNX model has no torch weights to save as a model file")
+        meta = {"trained": self.trained, **self.metadata, **(metadata or {})}
+        from ..model.checkpoint import save_model_file
+
+        return save_model_file(path, self.torch_network.state_dict(), self.cfg, metadata=meta)
+
+    def __repr__(self) -> str:
+        state = "trained" if self.trained else "UNTRAINED (random heads)"
+        return (f"OnnxPlaneSegNet({self.cfg.name}, {state}, input {self.cfg.input.width}x{self.cfg.input.height}, "
+                f"{self.network.threads} threads)")

@@ -1,0 +1,263 @@
+"""ONNX export (lite and r50 at tiny sizes): one self-describing file, and onnxruntime's planes equal torch's on a
+second input unlike the one the export traced (boxes within 0.5 px, mask IoU >= 0.99, same number of planes).
+Then the onnxruntime backend behind the PlaneSegNet API (same interface, `bench` keys) and int8 quantisation, on
+the same lite export (exports cost seconds each, so every test here shares the two)."""
+import json
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from planesegnet import Planes, PlaneSegNet
+from planesegnet.engine.export import (FORMAT, OUTPUT_NAMES, export_config, export_onnx, quantize_int8,
+                                       read_onnx_metadata)
+from planesegnet.engine.onnx_runtime import OnnxGraph, OnnxPlaneSegNet, session_options
+from planesegnet.errors import ModelFileError, PlaneSegError
+from planesegnet.ops.masks import assemble_mask_logits
+
+CONFIGS = {
+    "lite": ("planesegnet_lite", ["model.backbone.pretrained=null", "model.input.width=160",
+                                  "model.input.height=120"], (160, 120)),
+    "r50": ("planesegnet_r50", ["model.backbone.pretrained=null", "model.input.width=128",
+                                "model.input.height=96"], (128, 96)),
+}
+
+
+def scene(height: int, width: int, seed: int) -> np.ndarray:
+    """A flat-coloured room-like picture: rectangles of uniform colour plus mild noise."""
+    rng = np.random.default_rng(seed)
+    img = np.empty((height, width, 3), np.uint8)
+    img[:] = rng.integers(0, 255, 3)
+    for _ in range(6):
+        x0, y0 = rng.integers(0, width - 10), rng.integers(0, height - 10)
+        x1, y1 = x0 + rng.integers(5, width // 2), y0 + rng.integers(5, height // 2)
+        img[y0:y1, x0:x1] = rng.integers(0, 255, 3)
+    return (img + rng.integers(0, 20, img.shape)).clip(0, 255).astype(np.uint8)
+
+
+def make_lively(model: PlaneSegNet, rgb: np.ndarray) -> PlaneSegNet:
+    """Rescale the random prediction layers so that outputs vary like a trained model's: box deltas ~0.3, plane
+    logits ~N(-3, 1.5) (a few hundred candidates), coefficients and prototypes O(1), and mask logits of the kept
+    detections centred on 0 (masks neither all empty nor all full). Without this, a freshly initialised head gives
+    near-constant outputs and the comparison below would prove little."""
+    net = model.network
+    x, _ = model.preprocess([rgb])
+    targets = {net.head.box: 0.3, net.head.cls: 1.5, net.head.coef: 1.5, net.protonet.project: 1.0}
+    with torch.no_grad():
+        seen = {conv: [] for conv in targets}
+        hooks = []
+        for conv in targets:  # leaf layers: rescaling one does not change what the others see
+            conv.bias.zero_()
+            hooks.append(conv.register_forward_hook(lambda m, i, o: seen[m].append(o.detach())))
+        model.forward(x)
+        for hook in hooks:
+            hook.remove()
+        for conv, target in targets.items():
+            conv.weight.mul_(target / torch.cat([o.flatten() for o in seen[conv]]).std())
+        net.head.cls.bias.view(-1, 2)[:, 0] = 3.0  # background logit: most anchors are background
+        out = model.forward(x)
+        # a common coefficient bias b (bisection) so that the kept masks' mean logit is ~0; coefficients are
+        # tanh(z + b), and z is recovered from this unbiased run
+        z = torch.atanh(out.coefficients.clamp(-1 + 1e-6, 1 - 1e-6))
+        lo, hi = -3.0, 3.0
+        for _ in range(12):
+            b = (lo + hi) / 2
+            det = model.detect(out._replace(coefficients=torch.tanh(z + b)), 0)
+            mean = assemble_mask_logits(out.prototypes[0].float(), det.coefficients).mean()
+            lo, hi = (b, hi) if mean < 0 else (lo, b)
+        net.head.coef.bias.fill_((lo + hi) / 2)
+    return model
+
+
+_EXPORTS: dict = {}
+
+
+def export_once(key, tmp_path_factory):
+    """(key, torch model, .onnx path, ExportInfo), exported on first use."""
+    if key not in _EXPORTS:
+        name, overrides, size = CONFIGS[key]
+        torch.manual_seed(0)
+        model = make_lively(PlaneSegNet.from_pretrained(name, overrides=overrides), scene(size[1], size[0], 0))
+        path = tmp_path_factory.mktemp("onnx") / f"{key}.onnx"
+        _EXPORTS[key] = (key, model, path, export_onnx(model, path))
+    return _EXPORTS[key]
+
+
+@pytest.fixture(scope="module", params=sorted(CONFIGS))
+def exported(request, tmp_path_factory):
+    return export_once(request.param, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def lite(tmp_path_factory):
+    """(torch model, the same network through onnxruntime)"""
+    _, model, path, _ = export_once("lite", tmp_path_factory)
+    return model, OnnxPlaneSegNet.from_file(path)
+
+
+def match_planes(ref, got):
+    """Pair each reference plane with the candidate of nearest box (scores can tie within float noise, so the
+    order alone is not a pairing). -> list of (ref index, got index, box L-inf distance)."""
+    pairs = []
+    used = set()
+    for i in range(len(ref)):
+        dist = (got.boxes - ref.boxes[i]).abs().max(dim=1).values
+        for j in dist.argsort().tolist():
+            if j not in used:
+                used.add(j)
+                pairs.append((i, j, float(dist[j])))
+                break
+    return pairs
+
+
+def test_export_is_one_self_describing_file(exported):
+    key, model, path, info = exported
+    assert path.is_file() and not path.with_name(path.name + ".data").exists()
+    assert not list(path.parent.glob(".*"))  # the atomic write left nothing behind
+    proto = onnx.load(str(path))
+    onnx.checker.check_model(proto)
+    assert [o.name for o in proto.graph.output] == list(OUTPUT_NAMES)
+    dims = [d.dim_value for d in proto.graph.input[0].type.tensor_type.shape.dim]
+    assert dims == [1, 3, model.cfg.input.height, model.cfg.input.width]  # fixed input size
+    props = {p.key: p.value for p in proto.metadata_props}
+    assert props["planesegnet.format"] == FORMAT
+    cfg, gflop, meta = read_onnx_metadata(path)
+    assert cfg == model.cfg and meta["trained"] is False
+    assert gflop == pytest.approx(info.gflop) and gflop > 0
+    assert info.num_anchors == model.network.anchors(*model.input_size).shape[0]
+    assert json.loads(props["planesegnet.config"])["backbone"]["name"] == model.cfg.backbone.name
+
+
+def test_onnxruntime_matches_torch_on_a_second_input(exported):
+    key, model, path, _ = exported
+    onnx_model = OnnxPlaneSegNet.from_file(path)
+    w, h = model.cfg.input.width, model.cfg.input.height
+    # the export traced a zero image; these are different pictures, one of them at a different size and aspect
+    for rgb in (scene(h, w, 3), scene(int(h * 1.6), int(w * 1.5), 4)):
+        ref = model.predict(rgb)
+        got = onnx_model.predict(rgb)
+        assert len(got) == len(ref) > 0
+        assert int(ref.masks.sum()) > 0  # some masks are not empty: the IoU check below has something to test
+        for i, j, dist in match_planes(ref, got):
+            assert dist <= 0.5, (key, i, dist)
+            assert abs(float(ref.scores[i]) - float(got.scores[j])) < 1e-4
+            inter = int((ref.masks[i] & got.masks[j]).sum())
+            union = int((ref.masks[i] | got.masks[j]).sum())
+            assert union == 0 or inter / union >= 0.99, (key, i, inter, union)
+    # the raw outputs agree too, and they really depend on the input
+    x, _ = model.preprocess([scene(h, w, 5)])
+    a, b = model.forward(x), onnx_model.forward(x)
+    for name, ta, tb in zip(OUTPUT_NAMES, a, b):
+        assert ta.shape == tb.shape and tb.dtype == torch.float32
+        assert torch.allclose(ta, tb, atol=1e-4 * max(1.0, float(ta.abs().max()))), name
+    x0, _ = model.preprocess([scene(h, w, 6)])
+    assert not torch.allclose(onnx_model.forward(x0).class_logits, b.class_logits)
+
+
+def test_from_file_errors_name_the_file(tmp_path, exported):
+    _, model, path, _ = exported
+    with pytest.raises(PlaneSegError, match="at least 32"):
+        export_config(model.cfg, (16, 16))
+    assert export_config(model.cfg, (96, 64)).input.height == 64
+    text = tmp_path / "notes.onnx"
+    text.write_text("not a protobuf")
+    with pytest.raises(ModelFileError, match="notes.onnx"):
+        OnnxPlaneSegNet.from_file(text)
+    with pytest.raises(ModelFileError, match="missing.onnx"):
+        OnnxPlaneSegNet.from_file(tmp_path / "missing.onnx")
+    # an ONNX file that `planeseg export` did not write has no config to rebuild the post-processing from
+    node = onnx.helper.make_node("Relu", ["images"], ["y"])
+    graph = onnx.helper.make_graph([node], "g", [onnx.helper.make_tensor_value_info("images", 1, [1, 3, 8, 8])],
+                                   [onnx.helper.make_tensor_value_info("y", 1, [1, 3, 8, 8])])
+    foreign = tmp_path / "foreign.onnx"
+    onnx.save(onnx.helper.make_model(graph), str(foreign))
+    with pytest.raises(ModelFileError, match="foreign.onnx.*no embedded config"):
+        OnnxPlaneSegNet.from_file(foreign)
+    # post-processing overrides apply; anything fixed in the graph does not
+    m = OnnxPlaneSegNet.from_file(path, overrides=["model.post.nms=fast", "model.post.score_threshold=0.6"])
+    assert m.cfg.post.nms == "fast" and m.cfg.post.score_threshold == 0.6
+    with pytest.raises(PlaneSegError, match="only model.post"):
+        OnnxPlaneSegNet.from_file(path, overrides=["model.input.width=320"])
+    with pytest.raises(ModelFileError, match="no torch weights"):
+        m.save(tmp_path / "x.safetensors")
+
+
+def test_same_interface_and_planes_as_torch(lite):
+    torch_model, onnx_model = lite
+    assert isinstance(onnx_model, OnnxPlaneSegNet) and isinstance(onnx_model, PlaneSegNet)
+    assert onnx_model.runtime == "onnx" and isinstance(onnx_model.network, OnnxGraph)
+    assert onnx_model.cfg == torch_model.cfg and onnx_model.input_size == (120, 160)
+    assert onnx_model.trained == torch_model.trained and onnx_model.source.endswith("lite.onnx")
+    rgb = scene(75, 130, 8)
+    x, lbs = onnx_model.preprocess([rgb])
+    out = onnx_model.forward(x)
+    ref = torch_model.forward(x)
+    for a, b in zip(out[:4], ref[:4]):
+        assert isinstance(a, torch.Tensor) and a.shape == b.shape
+    det = onnx_model.detect(out, 0)
+    planes = onnx_model.assemble(det, out.prototypes[0], lbs[0])
+    assert isinstance(planes, Planes) and planes.masks.shape[1:] == (75, 130)
+    expected = torch_model.predict(rgb)
+    assert len(planes) == len(expected) > 0
+    assert all(d <= 0.5 for _, _, d in match_planes(expected, planes))
+    # a batch runs image by image through the batch-1 graph and gives the single-image results
+    batch = onnx_model.predict_batch([rgb, scene(60, 80, 9)])
+    assert torch.equal(batch[0].masks, onnx_model.predict(rgb).masks)
+    assert batch[1].masks.shape[1:] == (60, 80)
+    planes, seconds = onnx_model.timed_predict(rgb, score_threshold=0.0, nms="fast")
+    assert len(planes) >= len(expected) and 0 < seconds < 10
+    with pytest.raises(PlaneSegError, match="takes"):
+        onnx_model.forward(torch.zeros(1, 3, 64, 64))
+    assert "OnnxPlaneSegNet" in repr(onnx_model)
+
+
+def test_session_does_not_spin_and_uses_the_cores():
+    so = session_options(3)
+    assert so.intra_op_num_threads == 3 and so.inter_op_num_threads == 1
+    assert so.get_session_config_entry("session.intra_op.allow_spinning") == "0"
+    assert session_options().intra_op_num_threads == torch.get_num_threads()
+
+
+def test_bench_reports_the_same_keys_for_onnx(lite, monkeypatch):
+    from planesegnet.engine import benchmark
+
+    # the machine's matmul / conv peaks are not what this test is about: measure them small
+    matmul, conv = benchmark.matmul_gflops, benchmark.conv_gflops
+    monkeypatch.setattr(benchmark, "matmul_gflops", lambda: matmul(n=256, repeats=2))
+    monkeypatch.setattr(benchmark, "conv_gflops", lambda: conv(channels=32, size=32, repeats=2))
+    torch_model, onnx_model = lite
+    result = benchmark.run_benchmark(onnx_model, width=160, height=120, repeats=2, warmup=1, detections=10,
+                                     image=scene(120, 160, 10))
+    for key in ("fps", "ms", "gflop", "matmul_gflops", "limit_fraction"):
+        assert key in result
+    assert result["runtime"] == "onnx" and result["threads"] == torch.get_num_threads()
+    assert {"preprocess", "network", "suppression", "assembly", "total"} <= set(result["ms"])
+    # one graph: its backbone / fpn / heads cannot be timed apart
+    assert not {"backbone", "fpn", "heads_protonet"} & set(result["ms"])
+    x, _ = torch_model.preprocess([scene(120, 160, 10)])
+    assert result["gflop"] == pytest.approx(benchmark.count_gflop(torch_model.network, x), abs=1e-3)
+    assert result["fps"] == pytest.approx(1000.0 / result["ms"]["total"], rel=0.01)
+
+
+def test_int8_quantisation_is_smaller_and_close(lite, tmp_path, tmp_path_factory):
+    torch_model, f_model = lite
+    fp32 = export_once("lite", tmp_path_factory)[2]
+    calibration = [torch_model.preprocess([scene(120, 160, 20 + i)])[0].contiguous().numpy() for i in range(4)]
+    int8 = quantize_int8(fp32, tmp_path / "int8.onnx", calibration)
+    assert int8.stat().st_size < fp32.stat().st_size / 2.5  # int8 weights
+    assert not list(tmp_path.glob(".*"))  # no temporary files left
+    cfg, _, _ = read_onnx_metadata(int8)  # the config survives quantisation
+    assert cfg == torch_model.cfg
+    props = {p.key: p.value for p in onnx.load(str(int8), load_external_data=False).metadata_props}
+    assert "static QDQ" in props["planesegnet.quantization"]
+    q_model = OnnxPlaneSegNet.from_file(int8)
+    x, _ = torch_model.preprocess([scene(120, 160, 30)])  # not a calibration image
+    q, f = q_model.forward(x), f_model.forward(x)
+    for name in ("box_deltas", "class_logits", "coefficients", "prototypes"):
+        a, b = getattr(q, name).flatten(), getattr(f, name).flatten()
+        corr = float(torch.corrcoef(torch.stack([a, b]))[0, 1])
+        assert corr > 0.9, (name, corr)
+    assert len(q_model.predict(scene(75, 130, 30), score_threshold=0.0)) > 0
+    with pytest.raises(PlaneSegError, match="calibration"):
+        quantize_int8(fp32, tmp_path / "none.onnx", [])
