@@ -5,8 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
-import torch
+# Passive OpenMP waiting: where several processes share few cores, spinning threads make small torch steps
+# 10x slower (measured); must be set before torch is imported, and is inherited by subprocess tests.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 REAL_DATA = Path(os.environ.get("PLANESEG_REAL_DATA", REPO.parent / "shared" / "data" / "real"))

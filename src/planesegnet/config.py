@@ -121,37 +121,70 @@ class LossConfig:
     pos_iou: float = 0.5
     neg_iou: float = 0.4
     negpos_ratio: int = 3
+    # positives per image whose masks are assembled for L_mask (a random subset beyond it, as YOLACT)
+    masks_to_train: int = 100
 
 
 @dataclass(frozen=True)
 class AugmentConfig:
+    # false: no augmentation at all, the plain letterbox of inference
+    enabled: bool = True
     photometric: bool = True
     expand: bool = True
     random_crop: bool = True
     mirror: bool = True
     motion_blur: float = 0.3  # probability
     gaussian_noise: float = 0.3  # probability
+    # zoom out (probability 0.5): canvas up to this many times the image size, filled with the mean colour
+    expand_max_ratio: float = 3.0
+    # random crop (SSD sampler): smallest crop side as a fraction of the (expanded) image side
+    crop_min_scale: float = 0.3
+    # longest motion-blur streak, in network-input pixels
+    motion_blur_max_px: int = 9
+    # largest standard deviation of the Gaussian noise, in 8-bit grey levels
+    noise_max_std: float = 8.0
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    data: str = ""  # folder with rgb/ + annotations.json (planeseg synth / planeseg label output)
-    val_data: str = ""
+    data: str = ""  # folder with rgb/ + annotations.json (planeseg synth / planeseg label output), or a COCO .json
+    val_data: str = ""  # the same for validation (AP every val_every epochs); empty: no validation
+    # folder that image file_names are relative to (default: the folder of the annotation file)
+    images: str = ""
+    val_images: str = ""
+    # auto (cuda if available, else cpu) | cpu | cuda | cuda:N
+    device: str = "auto"
+    # bad data (missing/unreadable image, empty mask, degenerate box): skip (counted, reported) | raise
+    on_bad_data: str = "skip"
+    # planes smaller than this at network input (after augmentation) are not training targets
+    min_instance_area_px: int = 16
     out: str = "runs/train"
-    optimizer: str = "adam"  # adam | sgd
+    optimizer: str = "adam"  # adam (the paper) | adamw | sgd
     lr: float = 1e-4
     momentum: float = 0.9
-    weight_decay: float = 5e-4
-    batch_size: int = 8
+    weight_decay: float = 5e-4  # on conv/linear weights, not on biases
+    batch_size: int = 8  # images per step over all processes (each of N processes gets batch_size / N)
     epochs: int = 15
     max_iters: int = 0  # > 0 overrides epochs
     warmup_iters: int = 500
+    # linear warm-up starts at lr * warmup_factor
+    warmup_factor: float = 0.001
     lr_steps: tuple = ()  # iterations at which lr *= gamma
     gamma: float = 0.1
-    grad_clip: float = 10.0
-    workers: int = 2
+    grad_clip: float = 10.0  # max gradient L2 norm (0: no clipping; the norm is logged either way)
+    workers: int = 2  # DataLoader processes that decode and augment (0: in the training process)
     amp: bool = True  # CUDA only
-    val_every: int = 1  # epochs
+    val_every: int = 1  # epochs (0: validate only at the end)
+    # validate on at most this many images (0: all)
+    val_max_images: int = 0
+    # iterations between checkpoints (0: only at the end of each epoch and of training)
+    checkpoint_every: int = 0
+    # iterations between rows of the CSV log (and console lines without a progress bar)
+    log_every: int = 10
+    # stop with an error after this many consecutive steps skipped for a non-finite loss or gradient
+    max_nonfinite_steps: int = 10
+    # also log to TensorBoard (only if the tensorboard package is installed)
+    tensorboard: bool = True
     seed: int = 0
     deterministic: bool = False
     loss: LossConfig = field(default_factory=LossConfig)

@@ -1,0 +1,10 @@
+"""Anchor matching and the training losses (named dict; the trainer weights and sums them)."""
+from .losses import (LOSS_NAMES, box_loss, compute_losses, confidence_loss, downsample_masks, loss_weights,
+                     mask_loss, semantic_loss, semantic_targets, weighted_sum)
+from .matching import BACKGROUND, IGNORE, match_anchors, match_batch
+
+__all__ = [
+    "BACKGROUND", "IGNORE", "match_anchors", "match_batch",
+    "LOSS_NAMES", "box_loss", "compute_losses", "confidence_loss", "downsample_masks", "loss_weights", "mask_loss",
+    "semantic_loss", "semantic_targets", "weighted_sum",
+]

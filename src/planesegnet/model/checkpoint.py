@@ -25,7 +25,9 @@ def save_model_file(path, state_dict: dict, cfg: ModelConfig, *, metadata: dict 
     tensors = {k: v.detach().contiguous().cpu() for k, v in state_dict.items()}
     path = Path(path)
     with atomic_path(path) as tmp:
+        mode = tmp.stat().st_mode
         save_file(tensors, str(tmp), metadata=meta)
+        tmp.chmod(mode)  # save_file re-creates the file; keep the usual permissions
     return path
 
 

@@ -22,8 +22,9 @@ def _adaptive_pool_matrix(n_in: int, n_out: int) -> torch.Tensor:
 def adaptive_avg_pool2d_matmul(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """F.adaptive_avg_pool2d as two small matmuls: identical values, and exportable to ONNX for any ratio
     (ONNX's pooling only covers sizes that divide evenly). x (B, C, H, W) -> (B, C, h, w)."""
-    ph = _adaptive_pool_matrix(x.shape[-2], size[0]).to(x)
-    pw = _adaptive_pool_matrix(x.shape[-1], size[1]).to(x)
+    # clone: a cached tensor first made under inference_mode could not be saved for backward later
+    ph = _adaptive_pool_matrix(x.shape[-2], size[0]).clone().to(x)
+    pw = _adaptive_pool_matrix(x.shape[-1], size[1]).clone().to(x)
     return torch.einsum("ih,bchw,jw->bcij", ph, x, pw)
 
 
