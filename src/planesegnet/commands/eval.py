@@ -55,6 +55,8 @@ def add_arguments(parser) -> None:
                              "(default: the model's score threshold; 0.5 for a results file)")
     parser.add_argument("--nms", choices=("ff", "fast", "greedy", "none"), default=None,
                         help="suppression used by the model (default: the model's own; for ablations)")
+    parser.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
+                        help="run the model in torch or onnxruntime (a .onnx --model always uses onnxruntime)")
     parser.add_argument("--device", default="cpu", help="torch device for the model, e.g. cuda (default cpu)")
     parser.add_argument("--limit", type=int, default=None, metavar="N",
                         help="evaluate only the first N images of the annotation file")
@@ -93,7 +95,7 @@ def _model_score_threshold(model) -> float:
     return 0.3  # PostprocessConfig.score_threshold's default
 
 
-def _load_model(path, *, device: str = "cpu"):
+def _load_model(path, *, device: str = "cpu", runtime: str = "torch"):
     try:
         from planesegnet import PlaneSegNet  # imported here: evaluating a results file needs no model code
     except ImportError as e:
@@ -107,7 +109,7 @@ def _load_model(path, *, device: str = "cpu"):
         raise InputError(f"--device {device}: {e}") from None
     if kind == "cuda" and not torch.cuda.is_available():
         raise InputError(f"--device {device}: CUDA is not available on this machine")
-    return PlaneSegNet.from_pretrained(path, device=device)
+    return PlaneSegNet.from_pretrained(path, device=device, runtime=runtime)
 
 
 def run(args) -> int:
@@ -154,7 +156,7 @@ def run(args) -> int:
         if not images_dir.is_dir():
             raise InputError(f"--images {images_dir}: not a folder")
         check_files_exist([images_dir / gt.image(i).file_name for i in image_ids], what="image")
-        model = _load_model(args.model, device=args.device)
+        model = _load_model(args.model, device=args.device, runtime=args.runtime)
         threshold = (_model_score_threshold(model) if args.seg_score_threshold is None
                      else args.seg_score_threshold)
         samples = model_samples(gt, model, images_dir=images_dir, image_ids=image_ids, depth_dir=depth_dir,
