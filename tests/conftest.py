@@ -32,3 +32,25 @@ def real_dir(name: str) -> Path:
     if not p.is_dir():
         pytest.skip(f"real data folder {p} is absent")
     return p
+
+
+def planeseg(*args, check: bool = True, timeout: int = 300):
+    """Run ``python -m planesegnet ARGS`` in a subprocess; with check, fail with its output on a non-zero exit."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "planesegnet", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"exit {proc.returncode}\nstdout:{proc.stdout}\nstderr:{proc.stderr}")
+    return proc
+
+
+def save_tiny_model(tmp_path_factory, overrides) -> Path:
+    """A randomly initialised lite model with ``overrides`` saved as a model file (seeded)."""
+    from planesegnet import PlaneSegNet
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
+    PlaneSegNet.from_pretrained("planesegnet_lite", overrides=overrides).save(path)
+    return path

@@ -1,6 +1,5 @@
 """`planeseg export` and `planeseg predict --runtime onnx` in subprocesses."""
 import json
-import subprocess
 import sys
 
 import numpy as np
@@ -12,6 +11,7 @@ from planesegnet import PlaneSegNet
 from planesegnet.cli import main
 from planesegnet.engine.export import read_onnx_metadata
 from planesegnet.engine.onnx_runtime import OnnxPlaneSegNet
+from conftest import save_tiny_model, planeseg
 
 TINY = ["model.backbone.pretrained=null", "model.input.width=160", "model.input.height=120",
         "model.post.conf_threshold=0.0", "model.post.score_threshold=0.0"]
@@ -19,18 +19,7 @@ TINY = ["model.backbone.pretrained=null", "model.input.width=160", "model.input.
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
-    PlaneSegNet.from_pretrained("planesegnet_lite", overrides=TINY).save(path)
-    return path
-
-
-def planeseg(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "planesegnet", *map(str, args)], capture_output=True, text=True,
-                          timeout=300)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"exit {proc.returncode}\nstdout:{proc.stdout}\nstderr:{proc.stderr}")
-    return proc
+    return save_tiny_model(tmp_path_factory, TINY)
 
 
 def test_export_at_a_size_and_load_the_file(tmp_path, model_file, capsys):

@@ -1,16 +1,12 @@
 """`planeseg predict` in a subprocess: every output file checked against DESIGN.md; bad input handled."""
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 from PIL import Image
 
-from conftest import REAL_DATA
-from planesegnet import PlaneSegNet
+from conftest import REAL_DATA, save_tiny_model, planeseg
 from planesegnet.utils import rle
 
 TINY = ["model.backbone.pretrained=null", "model.input.width=160", "model.input.height=120",
@@ -19,18 +15,7 @@ TINY = ["model.backbone.pretrained=null", "model.input.width=160", "model.input.
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
-    PlaneSegNet.from_pretrained("planesegnet_lite", overrides=TINY).save(path)
-    return path
-
-
-def planeseg(*args, check=True):
-    proc = subprocess.run([sys.executable, "-m", "planesegnet", *map(str, args)], capture_output=True, text=True,
-                          timeout=300)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"exit {proc.returncode}\nstdout:{proc.stdout}\nstderr:{proc.stderr}")
-    return proc
+    return save_tiny_model(tmp_path_factory, TINY)
 
 
 def check_outputs(out: Path, stem: str, width: int, height: int):

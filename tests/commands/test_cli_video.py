@@ -9,11 +9,11 @@ import threading
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from planesegnet import PlaneSegNet
 from planesegnet.engine import predict as predict_module
 from planesegnet.utils import rle
+from conftest import save_tiny_model
 
 TINY = ["model.backbone.pretrained=null", "model.input.width=128", "model.input.height=96",
         "model.post.conf_threshold=0.0", "model.post.score_threshold=0.0", "model.post.max_detections=20"]
@@ -22,10 +22,7 @@ W, H, FRAMES, BAD = 160, 120, 10, 4
 
 @pytest.fixture(scope="module")
 def model_file(tmp_path_factory):
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("model") / "tiny.safetensors"
-    PlaneSegNet.from_pretrained("planesegnet_lite", overrides=TINY).save(path)
-    return path
+    return save_tiny_model(tmp_path_factory, TINY)
 
 
 def write_video(path, *, corrupt: int | None = None):
