@@ -185,7 +185,7 @@ def test_model_path_with_a_test_double(data, capsys, monkeypatch):
     import planesegnet.commands.eval as eval_command
 
     model = _OracleModel()
-    monkeypatch.setattr(eval_command, "_load_model", lambda path, device: model)
+    monkeypatch.setattr(eval_command, "_load_model", lambda path, device, runtime: model)
     code, out, err = _eval(["--annotations", data / "annotations.json", "--images", data, "--out", data / "m",
                             "--json"], capsys)
     assert code == 0, err
@@ -206,7 +206,7 @@ def test_model_path_with_a_test_double(data, capsys, monkeypatch):
 def test_model_path_skips_unreadable_images_and_exits_1(data, capsys, monkeypatch):
     import planesegnet.commands.eval as eval_command
 
-    monkeypatch.setattr(eval_command, "_load_model", lambda path, device: _OracleModel())
+    monkeypatch.setattr(eval_command, "_load_model", lambda path, device, runtime: _OracleModel())
     (data / "rgb" / "002.png").write_bytes(b"garbage")
     code, out, err = _eval(["--annotations", data / "annotations.json", "--images", data, "--json"], capsys)
     assert code == 1
