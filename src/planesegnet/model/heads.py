@@ -6,6 +6,16 @@ import torch.nn.functional as F
 from torch import nn
 
 
+def conv_tower(in_channels: int, channels: int, num_convs: int) -> tuple[nn.Sequential, int]:
+    """``num_convs`` × (3×3 conv + ReLU) -> (the Sequential, its output channels); empty for 0 convs."""
+    layers = []
+    c = in_channels
+    for _ in range(num_convs):
+        layers += [nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)]
+        c = channels
+    return nn.Sequential(*layers), c
+
+
 class ProtoNet(nn.Module):
     """P3 -> k prototype masks (ReLU), at stride 8, or 4 with ``upsample`` (YOLACT: 3 convs, ×2, 1 conv, 1×1 to k).
 
@@ -15,12 +25,7 @@ class ProtoNet(nn.Module):
     def __init__(self, in_channels: int, *, channels: int = 256, num_convs: int = 3, num_prototypes: int = 32,
                  upsample: bool = True):
         super().__init__()
-        layers = []
-        c = in_channels
-        for _ in range(num_convs):
-            layers += [nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)]
-            c = channels
-        self.pre = nn.Sequential(*layers)
+        self.pre, c = conv_tower(in_channels, channels, num_convs)
         self.upsample = upsample
         self.post = nn.Sequential(nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)) if upsample else None
         self.project = nn.Conv2d(channels if upsample else c, num_prototypes, 1)
@@ -46,12 +51,7 @@ class PredictionHead(nn.Module):
     def __init__(self, in_channels: int, *, channels: int = 256, num_convs: int = 1, num_anchors: int = 9,
                  num_classes: int = 1, num_prototypes: int = 32):
         super().__init__()
-        layers = []
-        c = in_channels
-        for _ in range(num_convs):
-            layers += [nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)]
-            c = channels
-        self.tower = nn.Sequential(*layers)
+        self.tower, c = conv_tower(in_channels, channels, num_convs)
         self.num_anchors, self.num_classes, self.num_prototypes = num_anchors, num_classes, num_prototypes
         self.box = nn.Conv2d(c, num_anchors * 4, 3, padding=1)
         self.cls = nn.Conv2d(c, num_anchors * (num_classes + 1), 3, padding=1)
