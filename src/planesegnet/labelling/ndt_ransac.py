@@ -177,6 +177,23 @@ def _dilate_grid(mask: np.ndarray) -> np.ndarray:
     return out
 
 
+class _DisjointSets:
+    """Union-find over 0..n-1 (path halving), for merging planes and instances."""
+
+    def __init__(self, n: int):
+        self.parent = list(range(n))
+
+    def find(self, a: int) -> int:
+        parent = self.parent
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    def union(self, a: int, b: int) -> None:
+        self.parent[self.find(a)] = self.find(b)
+
+
 def frame_rng(seed: int, name: str = "") -> np.random.Generator:
     """A generator that depends only on (seed, frame name): results do not depend on processing order."""
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode())])
@@ -496,16 +513,10 @@ def merge_coplanar(cells: Cells, cell_plane: np.ndarray, planes: list[np.ndarray
         plane, _ = plane_from_moments(counts[sel], cells.mean[sel], cells.cov[sel])
         r = (cells.mean[sel] @ plane[:3] + plane[3]) / cells.sigma[sel]
         close[i, j] = np.sqrt(np.average(r * r, weights=counts[sel])) <= params.merge_centroid_rms_sigma
-    parent = list(range(k))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+    find = (sets := _DisjointSets(k)).find
 
     for i, j in zip(*np.nonzero(np.triu(close, 1))):
-        parent[find(int(i))] = find(int(j))
+        sets.union(int(i), int(j))
     roots = sorted({find(i) for i in range(k)})
     if len(roots) == k:
         return cell_plane, planes
@@ -619,13 +630,7 @@ def merge_labelled_planes(label_img: np.ndarray, depth: np.ndarray, intrinsics, 
     with np.errstate(invalid="ignore"):
         cand = (dist <= params.merge_distance_sigma * sig[:, None]) & \
             (dist.T <= params.merge_distance_sigma * sig[None, :]) & ((P[:, :3] @ P[:, :3].T) >= cos_thr)
-    parent = list(range(k))
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
+    find = (sets := _DisjointSets(k)).find
 
     for i, j in zip(*np.nonzero(np.triu(cand, 1))):
         if len(pts[i]) < 3 or len(pts[j]) < 3 or find(int(i)) == find(int(j)):
@@ -639,7 +644,7 @@ def merge_labelled_planes(label_img: np.ndarray, depth: np.ndarray, intrinsics, 
             tol = params.fine_same_plane_sigma + 3.0 / math.sqrt(max(min(n_px, len(q)), 1))
             ok &= mean_r <= tol * float(params.noise.sigma(np.median(q[:, 2])))
         if ok:
-            parent[find(int(i))] = find(int(j))
+            sets.union(int(i), int(j))
     roots = sorted({find(i) for i in range(k)})
     if len(roots) == k:
         return label_img, planes
