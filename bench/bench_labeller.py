@@ -2,13 +2,16 @@
 
     .venv/bin/python bench/bench_labeller.py                       # 30 synthetic 640x480 frames + ScanNet samples
     .venv/bin/python bench/bench_labeller.py --frames 60 --json
+    .venv/bin/python bench/bench_labeller.py --planes-per-frame 8-12   # frames like the issue's anchor set
 
 Data: ``planesegnet.synth.render_scene(seed, W, H)`` frames (seeds --seed .. --seed+N-1, exact plane instances,
 Kinect-like depth noise; ground-truth instances smaller than --min-plane-fraction of the image are unlabelled, as
-in the issue's anchors: "planes down to 0.2 % of the image"), and the real ScanNet frames with PlaneNet plane
+in the issue's anchors: "planes down to 0.2 % of the image"; --planes-per-frame LO-HI keeps only the first
+--frames seeds from --seed on whose ground truth has LO..HI such planes, like the anchors' "about 10 planes
+per frame"; the default set has ~19), and the real ScanNet frames with PlaneNet plane
 ground truth in ../shared/data/real/scannet_planenet_gt_ml3d (skipped if absent).
 
-Methods: NDT-RANSAC (this package) and, where ``import open3d`` works, Open3D's detect_planar_patches and an
+Methods: NDT-RANSAC (this package) with RGB (its colour stage) and on depth alone, and, where ``import open3d`` works, Open3D's detect_planar_patches and an
 iterative segment_plane + image connected components (optional; Open3D is never a dependency).
 
 Metrics (planesegnet/labelling/metrics.py): plane recall @ mask IoU 0.5 (one-to-one), SC and VOI (bits) over
@@ -29,6 +32,8 @@ def _parse():
     p.add_argument("--seed", type=int, default=0, help="first synthetic seed (default 0)")
     p.add_argument("--min-plane-fraction", type=float, default=0.002,
                    help="ground-truth planes smaller than this fraction of the image are unlabelled (0.002)")
+    p.add_argument("--planes-per-frame", default=None, metavar="LO-HI",
+                   help="only synthetic seeds whose ground truth has LO..HI planes (e.g. 8-12)")
     p.add_argument("--threads", type=int, default=1, help="BLAS/OpenMP threads (default 1)")
     p.add_argument("--scannet", default=None, help="folder of PlaneNet .npz samples "
                    "(default ../shared/data/real/scannet_planenet_gt_ml3d)")
@@ -60,7 +65,11 @@ from planesegnet.labelling.ndt_ransac import NDTRansacParams, frame_rng, segment
 AREA_BINS = ((0.0, 0.005), (0.005, 0.02), (0.02, 0.1), (0.1, 1.01))
 
 # ---------------------------------------------------------------------------------------------- methods
-def ndt_ransac(depth, intrinsics, name):
+def ndt_ransac(rgb, depth, intrinsics, name):
+    return segment_planes(depth, intrinsics, NDTRansacParams(), rng=frame_rng(0, name), rgb=rgb).labels
+
+
+def ndt_ransac_depth(rgb, depth, intrinsics, name):
     return segment_planes(depth, intrinsics, NDTRansacParams(), rng=frame_rng(0, name)).labels
 
 
@@ -73,7 +82,7 @@ def _o3d_cloud(o3d, depth, k):
     return pcd, v, u, pts
 
 
-def open3d_patches(depth, k, name):
+def open3d_patches(rgb, depth, k, name):
     import open3d as o3d
 
     pcd, v, u, pts = _o3d_cloud(o3d, depth, k)
@@ -97,7 +106,7 @@ def open3d_patches(depth, k, name):
     return labels
 
 
-def open3d_iterative(depth, k, name, *, distance_m=0.02, min_points=500, max_planes=30):
+def open3d_iterative(rgb, depth, k, name, *, distance_m=0.02, min_points=500, max_planes=30):
     import cv2
     import open3d as o3d
 
@@ -126,27 +135,35 @@ def open3d_iterative(depth, k, name, *, distance_m=0.02, min_points=500, max_pla
 
 
 # ---------------------------------------------------------------------------------------------- data
-def synth_frames(count, seed, width, height, min_fraction):
+def synth_frames(count, seed, width, height, min_fraction, planes_per_frame=None):
+    """``count`` frames from seed ``seed`` on; with planes_per_frame = (lo, hi) only those whose ground truth has
+    lo..hi planes (at most 50·count seeds are tried)."""
     from planesegnet.synth import render_scene
 
     min_px = int(np.ceil(min_fraction * width * height))
-    for s in range(seed, seed + count):
+    found, s = 0, seed
+    while found < count and s < seed + (50 * count if planes_per_frame else count):
         f = render_scene(s, width, height, min_instance_pixels=min_px)
-        yield f"synth_{s}", f.depth, Intrinsics.from_any(f.intrinsics, width=width, height=height), f.labels
+        s += 1
+        if planes_per_frame and not planes_per_frame[0] <= int(f.labels.max()) <= planes_per_frame[1]:
+            continue
+        found += 1
+        yield (f"synth_{f.seed}", f.rgb, f.depth, Intrinsics.from_any(f.intrinsics, width=width, height=height),
+               f.labels)
 
 
 def scannet_frames(folder):
     for frame in open_rgbd(folder, "planenet"):
-        yield f"scannet_{frame.name}", frame.depth, frame.intrinsics, frame.gt_labels
+        yield f"scannet_{frame.name}", frame.rgb, frame.depth, frame.intrinsics, frame.gt_labels
 
 
 # ---------------------------------------------------------------------------------------------- run
 def evaluate(method, frames, per_frame):
     recalled = total = 0
     scs, vois, wall, cpu, rows, areas, hits = [], [], [], [], [], [], []
-    for name, depth, k, gt in frames:
+    for name, rgb, depth, k, gt in frames:
         t0, c0 = time.perf_counter(), time.process_time()
-        pred = method(depth, k, name)
+        pred = method(rgb, depth, k, name)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         m = evaluate_frame(gt, pred, depth)
@@ -173,6 +190,13 @@ def evaluate(method, frames, per_frame):
 
 def main():
     w, h = (int(x) for x in ARGS.size.lower().split("x"))
+    ppf = None
+    if ARGS.planes_per_frame:
+        try:
+            ppf = tuple(int(x) for x in ARGS.planes_per_frame.split("-"))
+            assert len(ppf) == 2 and 0 <= ppf[0] <= ppf[1]
+        except (ValueError, AssertionError):
+            sys.exit(f"--planes-per-frame must look like LO-HI (e.g. 8-12), got {ARGS.planes_per_frame!r}")
     datasets = []
     try:
         import planesegnet.synth as synth
@@ -180,8 +204,11 @@ def main():
         if not hasattr(synth, "render_scene"):
             raise ImportError("planesegnet.synth has no render_scene yet")
         # render once, reuse for every method (rendering is not timed)
-        datasets.append((f"synthetic {w}x{h} (seeds {ARGS.seed}..{ARGS.seed + ARGS.frames - 1})",
-                         list(synth_frames(ARGS.frames, ARGS.seed, w, h, ARGS.min_plane_fraction))))
+        frames = list(synth_frames(ARGS.frames, ARGS.seed, w, h, ARGS.min_plane_fraction, ppf))
+        seeds = ",".join(f[0].split("_")[1] for f in frames)
+        what = f"{ppf[0]}-{ppf[1]} planes/frame, " if ppf else ""
+        datasets.append((f"synthetic {w}x{h} ({what}seeds {seeds})" if ppf else
+                         f"synthetic {w}x{h} (seeds {ARGS.seed}..{ARGS.seed + ARGS.frames - 1})", frames))
     except ImportError as e:
         print(f"note: synthetic frames skipped ({e})", file=sys.stderr)
     scannet = Path(ARGS.scannet) if ARGS.scannet else REPO.parent / "shared" / "data" / "real" / \
@@ -190,7 +217,7 @@ def main():
         datasets.append(("ScanNet 256x192 (PlaneNet GT, 3 frames)", list(scannet_frames(scannet))))
     else:
         print(f"note: {scannet} absent, ScanNet samples skipped", file=sys.stderr)
-    methods = [("NDT-RANSAC (ours)", ndt_ransac)]
+    methods = [("NDT-RANSAC (ours, RGB-D)", ndt_ransac), ("NDT-RANSAC (ours, depth only)", ndt_ransac_depth)]
     if not ARGS.no_open3d:
         try:
             import open3d  # noqa: F401

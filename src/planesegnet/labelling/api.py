@@ -27,7 +27,8 @@ def label_frame(rgb: Optional[np.ndarray], depth_m: np.ndarray, intrinsics, para
                 *, name: str = "", rng: Optional[np.random.Generator] = None):
     """Plane instances of one RGB-D frame by NDT-RANSAC.
 
-    rgb: optional (H, W, 3) uint8 (only checked against the depth size: the labeller is depth-based);
+    rgb: optional (H, W, 3) uint8 registered to the depth map (same size): its colour edges separate surfaces a few
+    millimetres proud of a plane (skirting, pictures; ``colour_split``), depth does the rest;
     depth_m: (H, W) metres, 0 / NaN / inf = missing; intrinsics: Intrinsics, {"fx","fy","cx","cy"} or 3×3 K;
     params: NDTRansacParams (defaults if None); name: mixed into the RANSAC seed so that results do not depend
     on processing order (or pass ``rng``).
@@ -46,9 +47,13 @@ def label_frame(rgb: Optional[np.ndarray], depth_m: np.ndarray, intrinsics, para
         if rgb.shape[:2] != depth.shape:
             raise InputError(f"RGB is {rgb.shape[1]}x{rgb.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}"
                              "; register and resize them to one size first")
+        if rgb.dtype != np.uint8:  # floats in [0, 1] or [0, 255], wider integers: to 8 bits
+            scale = 255.0 if np.issubdtype(rgb.dtype, np.floating) and np.nanmax(rgb, initial=0) <= 1.0 else 1.0
+            rgb = np.clip(np.nan_to_num(rgb.astype(np.float64) * scale), 0, 255).astype(np.uint8)
     k = _intrinsics(intrinsics, depth.shape)
     params = params or NDTRansacParams()
-    seg = segment_planes(depth, k, params, rng=rng if rng is not None else frame_rng(params.seed, name))
+    seg = segment_planes(depth, k, params, rng=rng if rng is not None else frame_rng(params.seed, name),
+                         rgb=rgb)
     h, w = depth.shape
     if len(seg) == 0:
         return Planes.empty(h, w, with_planes=True)

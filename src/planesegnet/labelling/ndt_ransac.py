@@ -32,6 +32,8 @@ Pipeline (vectorised numpy; one 640×480 frame in about 60–90 ms on one core):
    front of a wall) and through narrow depth gaps, not through pixels behind the plane.
 9. Clean-up: components below the minimum area are dropped; each instance is refitted by IRLS on its own
    pixels, checked once more for curvature, and unassigned pixels are offered to the refitted planes.
+10. With RGB (labelling/colour.py): colour regions inside an instance that stand a few millimetres off its
+   plane (skirting, pictures, trims) become instances of their own; colour never splits a plane alone.
 """
 from __future__ import annotations
 
@@ -108,6 +110,17 @@ class NDTRansacParams:
     fine_same_plane_sigma: float = 0.35  # a patch within this · σ of a plane ...
     fine_same_angle_deg: float = 10.0    # ... and this parallel (degrees), or explaining its pixels, owns it
     fine_min_patch_px: int = 30          # smaller smooth patches are left to the per-pixel fill
+    # --- colour stage, only when RGB is given (see labelling/colour.py)
+    colour_split: bool = True            # peel colour regions standing off their plane (skirting, pictures, trims)
+    colour_edge_low: float = 20.0        # Canny thresholds on 8-bit CIELAB channels (low ...
+    colour_edge_high: float = 50.0       # ... and high)
+    colour_blur_px: float = 1.0          # Gaussian blur σ before edge detection, pixels
+    colour_min_region_px: int = 30       # colour regions with fewer valid pixels are not judged
+    colour_offset_min_m: float = 0.004   # a region stands off its plane by at least this (metres) ...
+    colour_offset_sigma: float = 4.0     # ... and this many standard errors of its mean offset
+    colour_noise_corr_px: float = 9.0    # pixels per independent depth-noise sample (correlated noise)
+    colour_close_px: int = 2             # regions on one side join across edge gaps up to 2·this+1 px
+    colour_ring_px: int = 6              # a group must also stand off the plane pixels this close around it
     # --- instances and clean-up
     min_plane_area_fraction: float = 0.0008  # instances smaller than this fraction of the image are dropped
     min_plane_area_px: int = 40          # ... and never smaller than this many pixels
@@ -738,17 +751,25 @@ def _refit_instance(ys, xs, depth, intrinsics, plane0, params) -> tuple[np.ndarr
 
 # ---------------------------------------------------------------------------------------------- main entry
 def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, *,
-                   rng: Optional[np.random.Generator] = None) -> Segmentation:
+                   rng: Optional[np.random.Generator] = None, rgb: Optional[np.ndarray] = None) -> Segmentation:
     """Plane instances of one depth map.
 
     depth (H, W) float metres (0, NaN, inf = missing); intrinsics: Intrinsics / dict / 3×3 K;
-    rng: RANSAC generator (default: seeded by params.seed). Returns a :class:`Segmentation`.
+    rng: RANSAC generator (default: seeded by params.seed); rgb: optional (H, W, 3) uint8 image registered to
+    the depth map, for the colour stage (``colour_split``). Returns a :class:`Segmentation`.
     A depth map without valid pixels gives zero planes.
     """
     from ..data.rgbd import Intrinsics
 
     params = (params or NDTRansacParams()).validate()
     k = Intrinsics.from_any(intrinsics)
+    if rgb is not None:
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[:2] != np.shape(depth):
+            raise InputError(f"rgb must be (H, W, 3) at the depth map's size {np.shape(depth)}, got shape "
+                             f"{rgb.shape}")
+        if rgb.dtype != np.uint8:
+            raise InputError(f"rgb must be uint8, got {rgb.dtype}")
     d = prepare_depth(depth, params)
     if params.estimate_noise:
         b = estimate_depth_noise(d)
@@ -804,6 +825,12 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
     pending = labels - 1
     pending[curved & (pending < 0)] = -2  # curved surfaces stay out of every plane
     labels = np.maximum(fill_pixels(cells, pending, np.full(len(cells.count), -1), out_planes, params), -1) + 1
+    if rgb is not None and params.colour_split:
+        from .colour import split_by_colour
+
+        labels, out_planes, out_rms = split_by_colour(
+            labels, out_planes, out_rms, d, k, rgb, params,
+            lambda ys, xs, plane0: _refit_instance(ys, xs, d, k, plane0, params))
     out_area = np.bincount(labels.reshape(-1), minlength=len(out_planes) + 1)[1:]
     order = np.argsort(-np.asarray(out_area), kind="stable")
     remap = np.zeros(len(order) + 1, np.int32)

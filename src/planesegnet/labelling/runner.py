@@ -65,7 +65,7 @@ def label_one(reader, index: int, out: Path, params: NDTRansacParams) -> dict:
 
     t0 = time.perf_counter()
     frame = reader[index]
-    seg = segment_planes(frame.depth, frame.intrinsics, params, rng=frame_rng(params.seed, frame.name))
+    seg = segment_planes(frame.depth, frame.intrinsics, params, rng=frame_rng(params.seed, frame.name), rgb=frame.rgb)
     h, w = frame.depth.shape
     labels = seg.labels.astype(np.uint16)
     annotations = []
