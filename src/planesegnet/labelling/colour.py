@@ -7,7 +7,8 @@ many standard errors. This stage, run when the frame has RGB:
 
 1. Colour edges: Canny on each CIELAB channel of the (lightly blurred) image, OR-ed.
 2. For each instance, the connected components (4-connected) of its pixels off the edges are colour regions.
-   Each region's mean signed distance to the instance plane is compared with its standard error,
+   Each region's mean signed distance to the instance plane (from every second pixel in x and y) is compared
+   with its standard error,
    σ̄ / √(n / ``colour_noise_corr_px``) (sensor noise is correlated over a few pixels, so n pixels are worth
    fewer independent samples).
 3. A region stands off the plane if that mean is at least ``colour_offset_min_m`` and ``colour_offset_sigma``
@@ -68,17 +69,21 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
     bnd[:-1] |= (labels[:-1] != labels[1:]) & (labels[1:] > 0)
     inside = (labels > 0) & ~edges & ~bnd
     n, comp = cv2.connectedComponents(inside.astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
-    sel = np.nonzero((inside & valid).reshape(-1))[0]
-    c = comp.reshape(-1)[sel]
-    lab_s, z_s = labels.reshape(-1)[sel], depth.reshape(-1)[sel].astype(np.float64)
-    P_s = P[lab_s]
-    r_s = (rx.reshape(-1)[sel] * P_s[:, 0] + ry.reshape(-1)[sel] * P_s[:, 1] + P_s[:, 2]) * z_s + P_s[:, 3]  # m
-    cnt = np.bincount(c, minlength=n).astype(np.float64)
+    # region statistics from every second pixel in each direction (neighbouring pixels share most of their
+    # noise, so a quarter of them carry nearly all of the information, at a quarter of the cost)
+    sub = (slice(None, None, 2), slice(None, None, 2))
+    sel = np.nonzero((inside[sub] & valid[sub]).reshape(-1))[0]
+    c = comp[sub].reshape(-1)[sel]
+    lab_s, z_s = labels[sub].reshape(-1)[sel], depth[sub].reshape(-1)[sel].astype(np.float32)
+    P32 = P.astype(np.float32).T.copy()  # one gather per coefficient (float32 is plenty for mm residuals)
+    r_s = (rx[sub].reshape(-1)[sel] * P32[0][lab_s] + ry[sub].reshape(-1)[sel] * P32[1][lab_s]
+           + P32[2][lab_s]) * z_s + P32[3][lab_s]  # signed distance to the instance plane, metres
+    cnt = 4.0 * np.bincount(c, minlength=n)  # valid pixels, estimated
     owner = np.zeros(n, np.int64)
     owner[c] = lab_s
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.bincount(c, weights=r_s, minlength=n) / cnt
-        sig = np.bincount(c, weights=params.noise.sigma(z_s), minlength=n) / cnt
+        mean = 4.0 * np.bincount(c, weights=r_s, minlength=n) / cnt
+        sig = 4.0 * np.bincount(c, weights=params.noise.sigma(z_s), minlength=n) / cnt
         se = sig / np.sqrt(np.maximum(cnt / params.colour_noise_corr_px, 1.0))
         off = (cnt >= params.colour_min_region_px) & (np.abs(mean) >= params.colour_offset_min_m) \
             & (np.abs(mean) >= params.colour_offset_sigma * se)
