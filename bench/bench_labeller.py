@@ -16,7 +16,7 @@ iterative segment_plane + image connected components (optional; Open3D is never 
 
 Metrics (planesegnet/labelling/metrics.py): plane recall @ mask IoU 0.5 (one-to-one), SC and VOI (bits) over
 ground-truth planar pixels with valid depth, median milliseconds per frame (wall clock and process CPU time)
-with BLAS/OpenMP limited to --threads threads. Other jobs sharing the machine inflate the wall-clock numbers.
+with BLAS/OpenMP and OpenCV limited to --threads threads. Other jobs sharing the machine inflate the wall-clock numbers.
 """
 from __future__ import annotations
 
@@ -51,7 +51,10 @@ import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+
+cv2.setNumThreads(ARGS.threads)  # OpenCV has its own thread pool (the colour stage's Canny, components)
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))

@@ -17,6 +17,8 @@ EXAMPLES = """\
       machine 3 of 16 (0-based); each writes OUT/frames/ and its annotations.shard-3-of-16.json; rerun
       'planeseg label --rgbd ... --out ... --resume' (no --shard) afterwards to assemble annotations.json
   planeseg label --rgbd scans/scene0000_00 --out sc0 --format scannet --param pixel_distance_sigma=3
+  planeseg label --rgbd recordings/room1 --out labels/room1_depth --param colour_split=false
+      depth only: without the colour stage that separates skirting, pictures and trims by their colour
 """
 
 

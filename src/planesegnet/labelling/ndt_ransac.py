@@ -1,7 +1,8 @@
-"""NDT-RANSAC plane instance segmentation of a depth map (after Li et al., Remote Sensing 2017,
-"An Improved RANSAC for 3D Point Cloud Plane Segmentation Based on Normal Distribution Transformation Cells").
+"""NDT-RANSAC plane instance segmentation of a depth map, with an optional colour stage for RGB-D (after Li et al.,
+Remote Sensing 2017, "An Improved RANSAC for 3D Point Cloud Plane Segmentation Based on Normal Distribution
+Transformation Cells").
 
-Pipeline (vectorised numpy; one 640×480 frame in about 60–90 ms on one core):
+Pipeline (vectorised numpy; one synthetic 640×480 frame in about 70–100 ms on one core, docs/BENCHMARKS.md):
 
 0. The depth noise model σ(z) = a + b·z² (metres) takes b from the frame itself (second differences of depth,
    see geometry.estimate_depth_noise), so one set of thresholds, all in units of σ, fits different sensors.

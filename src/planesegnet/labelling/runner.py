@@ -102,6 +102,9 @@ _WORKER: dict = {}
 
 
 def _worker_init(reader, out, params):
+    import cv2
+
+    cv2.setNumThreads(1)  # the workers are the parallelism (OpenCV has its own thread pool)
     _WORKER.update(reader=reader, out=Path(out), params=params)
 
 
