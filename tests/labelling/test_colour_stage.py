@@ -75,3 +75,14 @@ def test_rgb_must_match_the_depth_map(scene):
     # label_frame takes float images in [0, 1] and converts them
     out = label_frame(np.full(depth.shape + (3,), 0.5, np.float32), depth, s.K)
     assert len(out) == 1
+
+
+@pytest.mark.parametrize("size", [(8, 8), (2, 40)])
+def test_tiny_and_blank_images_with_rgb(scene, size):
+    s = scene(size[1], size[0], 20.0)
+    s.plane([0, 0, -1.0], 2.0)
+    depth, _, _ = s.render(seed=7)
+    for rgb in (np.zeros(depth.shape + (3,), np.uint8), np.random.default_rng(0).integers(0, 255, depth.shape + (3,),
+                                                                                          dtype=np.uint8)):
+        seg = segment_planes(depth, s.K, rgb=rgb)
+        assert seg.labels.shape == depth.shape and len(seg.planes) == len(seg)
