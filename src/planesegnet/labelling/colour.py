@@ -63,40 +63,45 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
     rx, ry = pixel_rays(h, w, intrinsics)
     valid = depth > 0
     P = np.vstack([np.zeros((1, 4)), np.asarray(planes, np.float64).reshape(-1, 4)])
-    # colour regions: 4-connected components off the edges and off instance boundaries, in one pass
-    bnd = np.zeros((h, w), bool)  # between two instances (not next to unlabelled pixels: depth holes)
-    bnd[:, :-1] |= (labels[:, :-1] != labels[:, 1:]) & (labels[:, 1:] > 0)
-    bnd[:-1] |= (labels[:-1] != labels[1:]) & (labels[1:] > 0)
-    inside = (labels > 0) & ~edges & ~bnd
+    # colour regions: the pixels of one instance in one 4-connected component off the edges (components are
+    # found once for the whole image; a component spanning two instances is two regions: region id =
+    # component · (K + 1) + instance; a region may then connect through another instance's speckle)
+    inside = (labels > 0) & ~edges
     n, comp = cv2.connectedComponents(inside.astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
     # region statistics from every second pixel in each direction (neighbouring pixels share most of their
     # noise, so a quarter of them carry nearly all of the information, at a quarter of the cost)
     sub = (slice(None, None, 2), slice(None, None, 2))
     sel = np.nonzero((inside[sub] & valid[sub]).reshape(-1))[0]
-    c = comp[sub].reshape(-1)[sel]
     lab_s, z_s = labels[sub].reshape(-1)[sel], depth[sub].reshape(-1)[sel].astype(np.float32)
+    code = comp[sub].reshape(-1)[sel].astype(np.int64) * (K + 1) + lab_s
+    dense = n * (K + 1) <= 4_000_000  # region ids index arrays directly; else compact them (rare)
+    if dense:
+        regions, c = np.arange(n * (K + 1)), code
+    else:
+        regions, c = np.unique(code, return_inverse=True)
+    n = len(regions)
     P32 = P.astype(np.float32).T.copy()  # one gather per coefficient (float32 is plenty for mm residuals)
     r_s = (rx[sub].reshape(-1)[sel] * P32[0][lab_s] + ry[sub].reshape(-1)[sel] * P32[1][lab_s]
            + P32[2][lab_s]) * z_s + P32[3][lab_s]  # signed distance to the instance plane, metres
     cnt = 4.0 * np.bincount(c, minlength=n)  # valid pixels, estimated
-    owner = np.zeros(n, np.int64)
-    owner[c] = lab_s
+    owner = regions % (K + 1)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = 4.0 * np.bincount(c, weights=r_s, minlength=n) / cnt
         sig = 4.0 * np.bincount(c, weights=params.noise.sigma(z_s), minlength=n) / cnt
         se = sig / np.sqrt(np.maximum(cnt / params.colour_noise_corr_px, 1.0))
         off = (cnt >= params.colour_min_region_px) & (np.abs(mean) >= params.colour_offset_min_m) \
             & (np.abs(mean) >= params.colour_offset_sigma * se)
-    off[0] = False
-    order = np.argsort(cnt, kind="stable")
+    order = np.flatnonzero(cnt)
+    order = order[np.argsort(cnt[order], kind="stable")]
     largest = np.full(K + 1, -1, np.int64)
     largest[owner[order]] = order  # the last (largest) region of each instance wins: the plane itself
-    off[largest[largest > 0]] = False
+    off[largest[largest >= 0]] = False
     candidates = np.unique(owner[off])
     candidates = candidates[candidates > 0]
     if not len(candidates):
         return labels, list(planes), list(rms)
     side_of = np.where(off, np.sign(np.nan_to_num(mean)), 0).astype(np.int8)
+    off_codes, off_side = regions[off], side_of[off]  # sorted, like regions
     min_group = max(params.min_plane_area_px, int(params.min_plane_area_fraction * h * w))
     close = np.ones((2 * params.colour_close_px + 1,) * 2, np.uint8) if params.colour_close_px > 0 else None
     ring_kernel = np.ones((2 * params.colour_ring_px + 1,) * 2, np.uint8)
@@ -112,7 +117,13 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
         ok, z, ee = valid[ys, xs], depth[ys, xs], edges[ys, xs]
         rr = (rx[ys, xs] * P[lab, 0] + ry[ys, xs] * P[lab, 1] + P[lab, 2]) * z + P[lab, 3]  # signed distance, m
         ss = params.noise.sigma(np.where(ok, z, 1.0))
-        side = side_of[comp[ys, xs]] * reg
+        # side (+1 / -1 / 0) of each pixel's region: look its code up among the regions standing off
+        code_px = comp[ys, xs].astype(np.int64) * (K + 1) + lab
+        if dense:
+            side = side_of[code_px] * reg
+        else:
+            pos = np.minimum(np.searchsorted(off_codes, code_px), len(off_codes) - 1)
+            side = np.where(reg & (off_codes[pos] == code_px), off_side[pos], 0).astype(np.int8)
         for sgn in (1, -1):
             m = (side == sgn).astype(np.uint8)
             if not m.any():
@@ -121,7 +132,10 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
                 m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, close)
             m = m.astype(bool) & reg & (side != -sgn)
             ng, groups = cv2.connectedComponents(m.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
-            for g in range(1, ng):
+            sizes = np.bincount(groups[m & ok], minlength=ng)
+            for g in np.flatnonzero(sizes >= min_group):
+                if g == 0:
+                    continue
                 gm = (groups == g) & (labels[ys, xs] == lab)
                 gv = gm & ok
                 npx = int(gv.sum())
