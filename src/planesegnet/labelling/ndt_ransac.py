@@ -26,8 +26,10 @@ Pipeline (vectorised numpy; one synthetic 640×480 frame in about 70–100 ms on
 5. Coplanar planes found in separate rounds are merged (a joint fit must keep the unit centroids on it).
 6. Pixel stage (labelling/fine.py): smooth surface patches between creases and depth steps, each fitted by
    IRLS, either belong to a RANSAC plane or become planes of their own (planes smaller than any cell).
-7. Assignment of the remaining points: every pixel without a plane goes to the closest plane present in its
-   3×3 cell neighbourhood, if within ``pixel_distance_sigma``·σ(z). Planes found twice are merged again.
+7. Assignment of the remaining points: every pixel without a plane goes to the plane present in its 3×3 cell
+   neighbourhood that is closest to the pixel's local mean depth (a (2·``fill_smooth_px``+1)² window: where two
+   planes lie within the noise of each other, the raw depth would scatter the pixels between them like salt and
+   pepper), if the pixel itself is within ``pixel_distance_sigma``·σ(z). Planes found twice are merged again.
 8. Each plane's pixels are split into connected components: coplanar but separate surfaces (two desks at one
    height) become separate instances. Components connect through pixels that occlude the plane (a chair in
    front of a wall) and through narrow depth gaps, not through pixels behind the plane.
@@ -101,6 +103,7 @@ class NDTRansacParams:
     merge_centroid_rms_sigma: float = 0.5  # merged if a joint fit leaves unit centroids within this · σ RMS
     # --- per-pixel assignment
     pixel_distance_sigma: float = 3.0    # pixel joins a plane if |n·X + d| ≤ this · σ(z)
+    fill_smooth_px: int = 1              # a pixel goes to the plane closest to its local mean depth ((2·this+1)² px)
     # --- pixel-level refinement for planes smaller than the cells (see labelling/fine.py)
     fine_stage: bool = True              # run it
     fine_window_px: int = 5              # box window for local centroids / normals, pixels
@@ -253,6 +256,7 @@ class Cells:
     normal_error: np.ndarray  # (U,) radians, predicted normal uncertainty
     sigma: np.ndarray       # (U,) σ(z̄), metres
     level: np.ndarray       # (U,) quadtree level (cell side c·2^level pixels)
+    z_smooth: Optional[np.ndarray] = None  # (M, P) float32 local mean depth (fill_smooth_px), 0 = missing
 
 
 def _pool2x2(count: np.ndarray, mean: np.ndarray, cov: np.ndarray):
@@ -408,8 +412,18 @@ def compute_cells(depth: np.ndarray, intrinsics, params: NDTRansacParams) -> Cel
             for dx in range(side):
                 unit_of_base[gy * side + dy, gx * side + dx] = sel_u
     offset = -(normal * mean).sum(1)
+    z_smooth = None
+    if params.fill_smooth_px > 0:
+        import cv2
+
+        k = 2 * int(params.fill_smooth_px) + 1
+        v = (depth > 0).astype(np.float32)
+        num = cv2.boxFilter(depth.astype(np.float32), -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        den = cv2.boxFilter(v, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        zs = np.where(depth > 0, num / np.maximum(den, 1.0), 0.0).astype(np.float32)
+        z_smooth = _blocks(zs, c, gh, gw)
     return Cells(c, gh, gw, z, rx, ry, unit_of_base.reshape(-1), count, mean, cov, normal, offset, nerr, sigma,
-                 unit_level)
+                 unit_level, z_smooth)
 
 
 # ---------------------------------------------------------------------------------------------- RANSAC
@@ -575,6 +589,10 @@ def fill_pixels(cells: Cells, label_img: np.ndarray, unit_plane: np.ndarray, pla
     if not len(t_cell):
         return label_img
     tz = z[t_cell, t_pos]
+    tzs = None
+    if cells.z_smooth is not None:
+        tzs = cells.z_smooth[t_cell, t_pos]
+        tzs = np.where(tzs > 0, tzs, tz)
     trx, try_ = cells.rx[t_cell, t_pos], cells.ry[t_cell, t_pos]
     inv_tau = 1.0 / (params.pixel_distance_sigma * params.noise.sigma(tz))
     best = np.full(len(t_cell), np.inf, np.float32)
@@ -592,8 +610,14 @@ def fill_pixels(cells: Cells, label_img: np.ndarray, unit_plane: np.ndarray, pla
         # the entries of the candidate cells, without touching the others: ranges start[cc] + 0..n_sel-1
         sel = np.repeat(start[cc] - np.concatenate([[0], np.cumsum(n_sel)[:-1]]), n_sel) + np.arange(n_sel.sum())
         n = np.asarray(planes[k], np.float32)
-        r = np.abs(tz[sel] * (n[0] * trx[sel] + n[1] * try_[sel] + n[2]) + n[3]) * inv_tau[sel]
-        better = (r < best[sel]) & (r <= 1.0)
+        nr = n[0] * trx[sel] + n[1] * try_[sel] + n[2]
+        r = np.abs(tz[sel] * nr + n[3]) * inv_tau[sel]
+        if tzs is not None:  # choose by the local mean depth (less noise), admit by the pixel's own depth
+            rs = np.abs(tzs[sel] * nr + n[3]) * inv_tau[sel]
+            better = (rs < best[sel]) & (r <= 1.0)
+            r = rs
+        else:
+            better = (r < best[sel]) & (r <= 1.0)
         upd = sel[better]
         best[upd] = r[better]
         choice[upd] = k
