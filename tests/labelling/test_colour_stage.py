@@ -50,6 +50,13 @@ def test_picture_12mm_proud_of_a_wall_is_separated_by_colour(scene, iou_of):
     assert np.array_equal(off.labels, alone.labels)
 
 
+def test_rgb_of_pure_noise_is_ignored(scene):
+    s = _wall_with_picture(scene, 0.012)
+    depth, _, _ = s.render(noise_per_m=0.002, seed=4)
+    noise = np.random.default_rng(3).integers(0, 255, depth.shape + (3,), dtype=np.uint8)
+    assert np.array_equal(segment_planes(depth, s.K, rgb=noise).labels, segment_planes(depth, s.K).labels)
+
+
 def test_coplanar_texture_is_never_split(scene):
     # a tiled wall: strong colour edges every 12 px, no depth offset anywhere
     s = scene(240, 180, 230.0)

@@ -5,7 +5,9 @@ A skirting board, a picture, a door trim or a poster stands 5–20 mm off its wa
 colour usually differs, though, and over the hundreds of pixels inside one colour region a 1 cm offset is
 many standard errors. This stage, run when the frame has RGB:
 
-1. Colour edges: Canny on each CIELAB channel of the (lightly blurred) image, OR-ed.
+1. Colour edges: Canny on each CIELAB channel of the (lightly blurred) image, OR-ed. If they cover more than
+   ``colour_max_edge_fraction`` of the image, the image is noise to this stage (or not of this scene) and the
+   stage does not run.
 2. For each instance, the connected components (4-connected) of its pixels off the edges are colour regions.
    Each region's mean signed distance to the instance plane (from every second pixel in x and y) is compared
    with its standard error,
@@ -44,12 +46,13 @@ def colour_edges(rgb: np.ndarray, low: float, high: float, blur_px: float) -> np
     return edges
 
 
-def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarray, intrinsics, rgb: np.ndarray,
+def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarray, intrinsics, edges: np.ndarray,
                     params, refit) -> tuple[np.ndarray, list, list]:
     """Peel colour regions that stand off their instance's plane into instances of their own (module docstring).
 
     labels (H, W) int32 (0 = none, k = planes[k-1]); planes, rms: per-instance lists; depth: cleaned metres
-    (0 = missing); rgb (H, W, 3) uint8 registered to depth; refit(ys, xs, plane0) -> (plane, rms, curved).
+    (0 = missing); edges (H, W) bool: colour_edges() of the RGB image registered to depth;
+    refit(ys, xs, plane0) -> (plane, rms, curved).
     Returns new (labels, planes, rms); new instances are appended (the caller sorts by area).
     """
     import cv2
@@ -59,7 +62,6 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
     K = len(planes)
     if K == 0:
         return labels, list(planes), list(rms)
-    edges = colour_edges(rgb, params.colour_edge_low, params.colour_edge_high, params.colour_blur_px)
     rx, ry = pixel_rays(h, w, intrinsics)
     valid = depth > 0
     P = np.vstack([np.zeros((1, 4)), np.asarray(planes, np.float64).reshape(-1, 4)])

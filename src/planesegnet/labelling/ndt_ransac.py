@@ -119,6 +119,7 @@ class NDTRansacParams:
     colour_edge_low: float = 20.0        # Canny thresholds on 8-bit CIELAB channels (low ...
     colour_edge_high: float = 50.0       # ... and high)
     colour_blur_px: float = 1.0          # Gaussian blur σ before edge detection, pixels
+    colour_max_edge_fraction: float = 0.3  # colour edges on more of the image than this are noise: not used
     colour_min_region_px: int = 30       # colour regions with fewer valid pixels are not judged
     colour_offset_min_m: float = 0.004   # a region stands off its plane by at least this (metres) ...
     colour_offset_sigma: float = 4.0     # ... and this many standard errors of its mean offset
@@ -796,6 +797,13 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
         if rgb.dtype != np.uint8:
             raise InputError(f"rgb must be uint8, got {rgb.dtype}")
     d = prepare_depth(depth, params)
+    edges = None  # colour edges, for the colour stage
+    if rgb is not None and params.colour_split:
+        from .colour import colour_edges
+
+        edges = colour_edges(rgb, params.colour_edge_low, params.colour_edge_high, params.colour_blur_px)
+        if edges.mean() > params.colour_max_edge_fraction:  # an image of noise (or not of this scene): unused
+            edges = None
     if params.estimate_noise:
         b = estimate_depth_noise(d)
         if b is not None:
@@ -850,11 +858,11 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
     pending = labels - 1
     pending[curved & (pending < 0)] = -2  # curved surfaces stay out of every plane
     labels = np.maximum(fill_pixels(cells, pending, np.full(len(cells.count), -1), out_planes, params), -1) + 1
-    if rgb is not None and params.colour_split:
+    if edges is not None and params.colour_split:
         from .colour import split_by_colour
 
         labels, out_planes, out_rms = split_by_colour(
-            labels, out_planes, out_rms, d, k, rgb, params,
+            labels, out_planes, out_rms, d, k, edges, params,
             lambda ys, xs, plane0: _refit_instance(ys, xs, d, k, plane0, params))
     out_area = np.bincount(labels.reshape(-1), minlength=len(out_planes) + 1)[1:]
     order = np.argsort(-np.asarray(out_area), kind="stable")
