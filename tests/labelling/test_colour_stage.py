@@ -93,3 +93,17 @@ def test_tiny_and_blank_images_with_rgb(scene, size):
                                                                                           dtype=np.uint8)):
         seg = segment_planes(depth, s.K, rgb=rgb)
         assert seg.labels.shape == depth.shape and len(seg.planes) == len(seg)
+
+
+def test_compacted_region_ids_give_the_same_result(scene, monkeypatch):
+    # region ids are component x instance codes; past a size they are compacted (np.unique): same answer
+    from planesegnet.labelling import colour
+
+    s = _wall_with_picture(scene, 0.012)
+    depth, labels, _ = s.render(noise_per_m=0.002, seed=4)
+    rgb = _rgb(labels, [(0, 0, 0), (60, 80, 140), (200, 190, 170)])
+    dense = segment_planes(depth, s.K, rgb=rgb)
+    monkeypatch.setattr(colour, "_DENSE_MAX_REGIONS", 0)
+    compact = segment_planes(depth, s.K, rgb=rgb)
+    assert len(dense) >= 2 and np.array_equal(dense.labels, compact.labels)
+    assert np.allclose(dense.planes, compact.planes)

@@ -30,6 +30,8 @@ import numpy as np
 
 from .geometry import pixel_rays
 
+_DENSE_MAX_REGIONS = 4_000_000  # components × (instances + 1) up to which region ids are used uncompacted
+
 
 def colour_edges(rgb: np.ndarray, low: float, high: float, blur_px: float) -> np.ndarray:
     """(H, W) bool edge map: Canny (thresholds ``low`` / ``high`` on 8-bit CIELAB channels) after a Gaussian blur
@@ -76,7 +78,7 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
     sel = np.nonzero((inside[sub] & valid[sub]).reshape(-1))[0]
     lab_s, z_s = labels[sub].reshape(-1)[sel], depth[sub].reshape(-1)[sel].astype(np.float32)
     code = comp[sub].reshape(-1)[sel].astype(np.int64) * (K + 1) + lab_s
-    dense = n * (K + 1) <= 4_000_000  # region ids index arrays directly; else compact them (rare)
+    dense = n * (K + 1) <= _DENSE_MAX_REGIONS  # region ids index arrays directly; else compact them (rare)
     if dense:
         regions, c = np.arange(n * (K + 1)), code
     else:
