@@ -613,14 +613,11 @@ def fill_pixels(cells: Cells, label_img: np.ndarray, unit_plane: np.ndarray, pla
         n = np.asarray(planes[k], np.float32)
         nr = n[0] * trx[sel] + n[1] * try_[sel] + n[2]
         r = np.abs(tz[sel] * nr + n[3]) * inv_tau[sel]
-        if tzs is not None:  # choose by the local mean depth (less noise), admit by the pixel's own depth
-            rs = np.abs(tzs[sel] * nr + n[3]) * inv_tau[sel]
-            better = (rs < best[sel]) & (r <= 1.0)
-            r = rs
-        else:
-            better = (r < best[sel]) & (r <= 1.0)
+        # choose by the local mean depth (less noise), admit by the pixel's own depth
+        key = r if tzs is None else np.abs(tzs[sel] * nr + n[3]) * inv_tau[sel]
+        better = (key < best[sel]) & (r <= 1.0)
         upd = sel[better]
-        best[upd] = r[better]
+        best[upd] = key[better]
         choice[upd] = k
     out = lab_b.copy()
     got = choice >= 0
