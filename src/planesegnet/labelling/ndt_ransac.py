@@ -417,12 +417,13 @@ def compute_cells(depth: np.ndarray, intrinsics, params: NDTRansacParams) -> Cel
     if params.fill_smooth_px > 0:
         import cv2
 
-        k = 2 * int(params.fill_smooth_px) + 1
+        from .fine import _box_mean  # the pixel stage's mean over the valid pixels of a window
+
+        r = int(params.fill_smooth_px)
         v = (depth > 0).astype(np.float32)
-        num = cv2.boxFilter(depth.astype(np.float32), -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        den = cv2.boxFilter(v, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-        zs = np.where(depth > 0, num / np.maximum(den, 1.0), 0.0).astype(np.float32)
-        z_smooth = _blocks(zs, c, gh, gw)
+        vsum = cv2.boxFilter(v, -1, (2 * r + 1, 2 * r + 1), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        zs = np.where(depth > 0, _box_mean(depth.astype(np.float32), 1.0 / np.maximum(vsum, 1.0), r), 0.0)
+        z_smooth = _blocks(zs.astype(np.float32), c, gh, gw)
     return Cells(c, gh, gw, z, rx, ry, unit_of_base.reshape(-1), count, mean, cov, normal, offset, nerr, sigma,
                  unit_level, z_smooth)
 
