@@ -11,12 +11,14 @@ in the issue's anchors: "planes down to 0.2 % of the image"; --planes-per-frame 
 per frame"; the default set has ~19), and the real ScanNet frames with PlaneNet plane
 ground truth in ../shared/data/real/scannet_planenet_gt_ml3d (skipped if absent).
 
-Methods: NDT-RANSAC (this package) with RGB (its colour stage) and on depth alone, and, where ``import open3d`` works, Open3D's detect_planar_patches and an
-iterative segment_plane + image connected components (optional; Open3D is never a dependency).
+Methods: NDT-RANSAC (this package) with RGB (its colour stage) and on depth alone, and, where ``import open3d``
+works, Open3D's detect_planar_patches and an iterative segment_plane + image connected components (optional;
+Open3D is never a dependency).
 
 Metrics (planesegnet/labelling/metrics.py): plane recall @ mask IoU 0.5 (one-to-one), SC and VOI (bits) over
 ground-truth planar pixels with valid depth, median milliseconds per frame (wall clock and process CPU time)
-with BLAS/OpenMP and OpenCV limited to --threads threads. Other jobs sharing the machine inflate the wall-clock numbers.
+with BLAS/OpenMP and OpenCV limited to --threads threads. Other jobs sharing the machine inflate the wall-clock
+numbers.
 """
 from __future__ import annotations
 

@@ -40,14 +40,10 @@ def label_frame(rgb: Optional[np.ndarray], depth_m: np.ndarray, intrinsics, para
     depth = np.asarray(depth_m)
     if depth.ndim != 2:
         raise InputError(f"depth must be (H, W) metres, got shape {depth.shape}")
-    if rgb is not None:
+    if rgb is not None:  # its shape is checked by segment_planes
         rgb = np.asarray(rgb)
-        if rgb.ndim != 3 or rgb.shape[2] != 3:
-            raise InputError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
-        if rgb.shape[:2] != depth.shape:
-            raise InputError(f"RGB is {rgb.shape[1]}x{rgb.shape[0]} but depth is {depth.shape[1]}x{depth.shape[0]}"
-                             "; register and resize them to one size first")
-        if rgb.dtype != np.uint8:  # floats in [0, 1] or [0, 255], wider integers: to 8 bits
+        # floats in [0, 1] or [0, 255] and wider integers become 8 bits
+        if rgb.dtype != np.uint8 and np.issubdtype(rgb.dtype, np.number):
             scale = 255.0 if np.issubdtype(rgb.dtype, np.floating) and np.nanmax(rgb, initial=0) <= 1.0 else 1.0
             rgb = np.clip(np.nan_to_num(rgb.astype(np.float64) * scale), 0, 255).astype(np.uint8)
     k = _intrinsics(intrinsics, depth.shape)

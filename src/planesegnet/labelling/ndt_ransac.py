@@ -789,9 +789,12 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
     k = Intrinsics.from_any(intrinsics)
     if rgb is not None:
         rgb = np.asarray(rgb)
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[:2] != np.shape(depth):
-            raise InputError(f"rgb must be (H, W, 3) at the depth map's size {np.shape(depth)}, got shape "
-                             f"{rgb.shape}")
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise InputError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
+        if rgb.shape[:2] != np.shape(depth):
+            dh, dw = np.shape(depth)[:2]
+            raise InputError(f"RGB is {rgb.shape[1]}x{rgb.shape[0]} but depth is {dw}x{dh} (RGB must be at the depth "
+                             "map's size); register and resize them to one size first")
         if rgb.dtype != np.uint8:
             raise InputError(f"rgb must be uint8, got {rgb.dtype}")
     d = prepare_depth(depth, params)
@@ -856,7 +859,7 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
     pending = labels - 1
     pending[curved & (pending < 0)] = -2  # curved surfaces stay out of every plane
     labels = np.maximum(fill_pixels(cells, pending, np.full(len(cells.count), -1), out_planes, params), -1) + 1
-    if edges is not None and params.colour_split:
+    if edges is not None:  # colour_split and a usable RGB image
         from .colour import split_by_colour
 
         labels, out_planes, out_rms = split_by_colour(
