@@ -17,7 +17,9 @@ Open3D is never a dependency).
 
 Metrics (planesegnet/labelling/metrics.py): plane recall @ mask IoU 0.5 (one-to-one), SC and VOI (bits) over
 ground-truth planar pixels with valid depth, median milliseconds per frame (wall clock and process CPU time)
-with BLAS/OpenMP and OpenCV limited to --threads threads. Other jobs sharing the machine inflate the wall-clock
+with BLAS/OpenMP and OpenCV limited to --threads threads. Recall is also given over the "seen" planes only: those
+with at least --min-plane-fraction of the image in valid depth (a black screen or a window pane the sensor
+returns almost nothing for counts in the plain recall). Other jobs sharing the machine inflate the wall-clock
 numbers.
 """
 from __future__ import annotations
@@ -163,7 +165,7 @@ def scannet_frames(folder):
 
 
 # ---------------------------------------------------------------------------------------------- run
-def evaluate(method, frames, per_frame):
+def evaluate(method, frames, per_frame, min_fraction):
     recalled = total = 0
     scs, vois, wall, cpu, rows, areas, hits = [], [], [], [], [], [], []
     for name, rgb, depth, k, gt in frames:
@@ -186,7 +188,10 @@ def evaluate(method, frames, per_frame):
         sel = (areas >= lo) & (areas < hi)
         by_area[f"{lo:.3f}-{hi:.3f}"] = {"gt_planes": int(sel.sum()),
                                          "recall": float(hits[sel].mean()) if sel.any() else float("nan")}
+    # planes the sensor hardly sees: under min_fraction of the image in valid depth (black screens, glass)
+    seen = areas >= min_fraction
     return {"frames": len(scs), "gt_planes": total, "recall": recalled / max(total, 1),
+            "gt_planes_seen": int(seen.sum()), "recall_seen": float(hits[seen].mean()) if seen.any() else float("nan"),
             "SC": float(np.mean(scs)) if scs else float("nan"), "VOI": float(np.mean(vois)) if vois else float("nan"),
             "ms_median": float(np.median(wall) * 1e3) if wall else float("nan"),
             "cpu_ms_median": float(np.median(cpu) * 1e3) if cpu else float("nan"),
@@ -234,19 +239,22 @@ def main():
     results = []
     for dname, frames in datasets:
         for mname, fn in methods:
-            r = evaluate(fn, frames, ARGS.per_frame)
+            r = evaluate(fn, frames, ARGS.per_frame, ARGS.min_plane_fraction)
             results.append({"dataset": dname, "method": mname, **r})
     if ARGS.json:
         print(json.dumps({"threads": ARGS.threads, "min_plane_fraction": ARGS.min_plane_fraction,
                           "results": results}, indent=1))
         return
     print(f"threads: {ARGS.threads}; ground-truth planes >= {ARGS.min_plane_fraction:.2%} of the image; "
-          "SC and VOI over ground-truth planar pixels with valid depth\n")
-    print("| data | method | frames | GT planes | recall@0.5 | SC | VOI (bits) | ms/frame median | CPU ms median |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "SC and VOI over ground-truth planar pixels with valid depth; 'seen planes': only those with at least "
+          f"{ARGS.min_plane_fraction:.2%} of the image in valid depth\n")
+    print("| data | method | frames | GT planes | recall@0.5 | recall, seen planes | SC | VOI (bits) | ms/frame median "
+          "| CPU ms median |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(f"| {r['dataset']} | {r['method']} | {r['frames']} | {r['gt_planes']} | {r['recall']:.3f} | "
-              f"{r['SC']:.3f} | {r['VOI']:.3f} | {r['ms_median']:.1f} | {r['cpu_ms_median']:.1f} |")
+              f"{r['recall_seen']:.3f} ({r['gt_planes_seen']}) | {r['SC']:.3f} | {r['VOI']:.3f} | "
+              f"{r['ms_median']:.1f} | {r['cpu_ms_median']:.1f} |")
     print("\nrecall@0.5 by ground-truth plane size (valid-depth area / image area):\n")
     bins = list(results[0]["recall_by_area"]) if results else []
     print("| data | method | " + " | ".join(bins) + " |")
