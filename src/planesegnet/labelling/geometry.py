@@ -155,13 +155,19 @@ def fit_plane_irls(points: np.ndarray, *, sigma_m: ArrayLike, iterations: int = 
     return plane, w
 
 
+def _cross(a, b) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~15 µs of argument handling per call; this is called for
+    every patch and instance)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors spanning the plane with normal ``normal`` (3,)."""
-    n = np.asarray(normal, np.float64)
-    a = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(n, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
+    n = [float(x) for x in np.asarray(normal, np.float64)[:3]]
+    a = (1.0, 0.0, 0.0) if abs(n[0]) < 0.9 else (0.0, 1.0, 0.0)
+    e1 = _cross(n, a)
+    e1 /= math.sqrt(float(e1 @ e1))
+    return e1, _cross(n, e1)
 
 
 def quadratic_curvature(points: np.ndarray, plane: np.ndarray, weights: Optional[np.ndarray] = None
