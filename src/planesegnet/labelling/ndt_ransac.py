@@ -37,6 +37,9 @@ Pipeline (vectorised numpy; one synthetic 640×480 frame in about 70–100 ms on
    pixels, checked once more for curvature, and unassigned pixels are offered to the refitted planes.
 10. With RGB (labelling/colour.py): colour regions inside an instance that stand a few millimetres off its
    plane (skirting, pictures, trims) become instances of their own; colour never splits a plane alone.
+11. Seams (labelling/seams.py): an instance is cut along straight grooves, lines of pixels a few millimetres
+   behind its plane (the gap between two cabinet doors or drawers, a worktop against a wall unit), found by a
+   Hough transform and confirmed against the pixels on both sides.
 """
 from __future__ import annotations
 
@@ -126,6 +129,16 @@ class NDTRansacParams:
     colour_noise_corr_px: float = 9.0    # pixels per independent depth-noise sample (correlated noise)
     colour_close_px: int = 2             # regions on one side join across edge gaps up to 2·this+1 px
     colour_ring_px: int = 6              # a group must also stand off the plane pixels this close around it
+    # --- seam stage: coplanar surfaces a narrow gap separates (see labelling/seams.py)
+    seam_split: bool = True              # cut instances along straight grooves (doors, drawers, a worktop's edge)
+    seam_deep_sigma: float = 2.0         # Hough votes: pixels this many robust deviations behind the plane
+    seam_hough_z: float = 8.0            # a candidate line's votes above those of the lines beside it, in σ
+    seam_min_length_px: int = 25         # shortest groove (pixels along it)
+    seam_min_depth_m: float = 0.004      # a groove lies this far (metres) behind the pixels beside it ...
+    seam_sigma: float = 5.0              # ... and this many standard errors
+    seam_noise_corr_px: float = 9.0      # pixels per independent depth-noise sample (correlated noise)
+    seam_min_thickness_px: int = 15      # a piece must be this thick across the cut (pixels)
+    seam_max_lines: int = 8              # grooves per instance, at most
     # --- instances and clean-up
     min_plane_area_fraction: float = 0.0008  # instances smaller than this fraction of the image are dropped
     min_plane_area_px: int = 40          # ... and never smaller than this many pixels
@@ -859,12 +872,17 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
     pending = labels - 1
     pending[curved & (pending < 0)] = -2  # curved surfaces stay out of every plane
     labels = np.maximum(fill_pixels(cells, pending, np.full(len(cells.count), -1), out_planes, params), -1) + 1
+    def refit(ys, xs, plane0):  # for the stages that cut instances into new ones
+        return _refit_instance(ys, xs, d, k, plane0, params)
+
     if edges is not None:  # colour_split and a usable RGB image
         from .colour import split_by_colour
 
-        labels, out_planes, out_rms = split_by_colour(
-            labels, out_planes, out_rms, d, k, edges, params,
-            lambda ys, xs, plane0: _refit_instance(ys, xs, d, k, plane0, params))
+        labels, out_planes, out_rms = split_by_colour(labels, out_planes, out_rms, d, k, edges, params, refit)
+    if params.seam_split:
+        from .seams import split_at_grooves
+
+        labels, out_planes, out_rms = split_at_grooves(labels, out_planes, out_rms, d, k, params, refit)
     out_area = np.bincount(labels.reshape(-1), minlength=len(out_planes) + 1)[1:]
     order = np.argsort(-np.asarray(out_area), kind="stable")
     remap = np.zeros(len(order) + 1, np.int32)
