@@ -872,6 +872,7 @@ def segment_planes(depth, intrinsics, params: Optional[NDTRansacParams] = None, 
     pending = labels - 1
     pending[curved & (pending < 0)] = -2  # curved surfaces stay out of every plane
     labels = np.maximum(fill_pixels(cells, pending, np.full(len(cells.count), -1), out_planes, params), -1) + 1
+
     def refit(ys, xs, plane0):  # for the stages that cut instances into new ones
         return _refit_instance(ys, xs, d, k, plane0, params)
 

@@ -94,19 +94,20 @@ def _is_groove(xs, ys, r, behind, sd, c, s, rho, params) -> bool:
     return behind[centre].mean() - 0.5 * (behind[left].mean() + behind[right].mean()) >= params.seam_min_depth_m
 
 
-def _grooves(reg, depth, rx, ry, plane, params) -> list:
-    """Groove lines (c, s, rho) in the full-resolution coordinates of one instance's box; reg, depth, rx, ry:
-    that box."""
+def _samples(reg, depth, rx, ry, plane, params):
+    """Half-resolution samples of one instance's box (reg, depth, rx, ry: that box): (xs, ys, r, behind, sd,
+    deep, shape) with r the standardised distance behind the plane, behind the same in metres, sd r's robust
+    deviation, deep the samples far behind (Hough votes), shape the half-resolution box; None if too few."""
     import cv2
 
     if reg.shape[0] < 2 * _SCALE or reg.shape[1] < 2 * _SCALE:
-        return []
+        return None
     regc = cv2.morphologyEx(reg.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
     m = (regc & (depth > 0)).astype(np.float32)
     share = _block_mean(m)  # share of each block's pixels that are the instance's, with depth
     ys, xs = np.nonzero(share >= 0.5)  # blocks with at least two of their four pixels
     if len(ys) < 2 * _MIN_CENTRE_SAMPLES:
-        return []
+        return None
     z = (_block_mean(depth.astype(np.float32) * m)[ys, xs] / share[ys, xs]).astype(np.float64)
     # pinhole rays: x/z depends on the column only, y/z on the row only; a block's ray is its two columns' /
     # rows' mean
@@ -122,8 +123,14 @@ def _grooves(reg, depth, rx, ry, plane, params) -> list:
     sd = 1.4826 * _middle(np.abs(r_sub - med)) + 1e-9
     deep = r - med > params.seam_deep_sigma * sd
     if deep.sum() < _MIN_CENTRE_SAMPLES:
-        return []
-    diag = int(np.ceil(np.hypot(*share.shape))) + 1
+        return None
+    return xs, ys, r, behind, sd, deep, share.shape
+
+
+def _grooves(samples, params) -> list:
+    """Groove lines (c, s, rho) in the full-resolution coordinates of one instance's box, from _samples()."""
+    xs, ys, r, behind, sd, deep, shape = samples
+    diag = int(np.ceil(np.hypot(*shape))) + 1
     votes = _hough(xs[deep], ys[deep], diag)
     # a groove gathers its votes in one ρ bin; the bins 2–3 either side give the local rate without it. Only
     # cells with enough votes to reach the threshold at all are scored (votes − beside ≥ z·√(beside + 1) ≥ z).
@@ -195,13 +202,15 @@ def split_at_grooves(labels: np.ndarray, planes: list, rms: list, depth: np.ndar
     """
     from scipy.ndimage import find_objects
 
+    from .ndt_ransac import _min_area
+
     h, w = labels.shape
     K = len(planes)
     if K == 0:
         return labels, list(planes), list(rms)
     rx, ry = pixel_rays(h, w, intrinsics)
     valid = depth > 0
-    min_area = max(params.min_plane_area_px, int(params.min_plane_area_fraction * h * w))
+    min_area = _min_area(h, w, params)
     boxes = find_objects(labels, max_label=K)
     labels, planes, rms = labels.copy(), list(planes), list(rms)
     for lab in range(1, K + 1):
@@ -211,7 +220,8 @@ def split_at_grooves(labels: np.ndarray, planes: list, rms: list, depth: np.ndar
         reg = labels[box] == lab
         if np.count_nonzero(reg) < _MIN_INSTANCE_AREAS * min_area:
             continue
-        lines = _grooves(reg, depth[box], rx[box], ry[box], planes[lab - 1], params)
+        samples = _samples(reg, depth[box], rx[box], ry[box], planes[lab - 1], params)
+        lines = _grooves(samples, params) if samples is not None else []
         if not lines:
             continue
         cut = _pieces(reg, lines, min_area, params.seam_min_thickness_px)
