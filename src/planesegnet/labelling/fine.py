@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .geometry import fit_plane_irls, group_by_label, pixel_rays
+from .geometry import block_mean_2x2, fit_plane_irls, group_by_label, pixel_rays
 
 
 def _box_mean(a: np.ndarray, inv_vsum: np.ndarray, r: int) -> np.ndarray:
@@ -102,10 +102,9 @@ def smooth_patches(depth: np.ndarray, intrinsics, params, noise) -> tuple[np.nda
     if r_large > r:
         # the large-window boundaries at half resolution (4× cheaper; they only confirm the fine ones)
         h2, w2 = h // 2, w // 2
-        z2 = z[: 2 * h2, : 2 * w2].reshape(h2, 2, w2, 2)
-        v2 = v[: 2 * h2, : 2 * w2].reshape(h2, 2, w2, 2).sum((1, 3))
-        z2 = (z2.sum((1, 3)) / np.maximum(v2, 1)).astype(np.float32)
-        v2 = (v2 >= 2).astype(np.float32)
+        v2 = block_mean_2x2(v)  # share of each block's pixels with depth
+        z2 = block_mean_2x2(z) / np.maximum(v2, 0.25)  # mean depth of those pixels (z = 0 where missing)
+        v2 = (v2 >= 0.5).astype(np.float32)
         z2 *= v2
         rx2 = rx[: 2 * h2 : 2, : 2 * w2 : 2] + 0.5 * (rx[0, 1] - rx[0, 0])
         ry2 = ry[: 2 * h2 : 2, : 2 * w2 : 2] + 0.5 * (ry[1, 0] - ry[0, 0])

@@ -90,6 +90,45 @@ def smallest_eigenvector(C: np.ndarray) -> np.ndarray:
     return np.linalg.eigh(np.asarray(C, np.float64))[1][:, 0]
 
 
+def eigen_batch(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (N, 3), ascending, and unit eigenvectors of the smallest (N, 3) of symmetric 3×3 matrices
+    (N, 3, 3): the closed form of :func:`smallest_eigenvector`, vectorised (np.linalg.eigh solves one small
+    LAPACK problem per matrix, several times slower for the thousands of NDT cells of a frame). Matrices whose
+    two smallest eigenvalues (nearly) coincide go to eigh."""
+    C = np.asarray(C, np.float64)
+    a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 0, 2]
+    d, e, f = C[:, 1, 1], C[:, 1, 2], C[:, 2, 2]
+    q = (a + d + f) / 3.0
+    p1 = b * b + c * c + e * e
+    p2 = (a - q) ** 2 + (d - q) ** 2 + (f - q) ** 2 + 2.0 * p1
+    p = np.sqrt(p2 / 6.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ip = np.where(p > 0, 1.0 / p, 0.0)
+        A, D, F, B, Cc, E = (a - q) * ip, (d - q) * ip, (f - q) * ip, b * ip, c * ip, e * ip
+        r = np.clip(0.5 * (A * (D * F - E * E) - B * (B * F - E * Cc) + Cc * (B * E - D * Cc)), -1.0, 1.0)
+        phi = np.arccos(r) / 3.0
+        lam2 = q + 2.0 * p * np.cos(phi)
+        lam0 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+        lam1 = 3.0 * q - lam0 - lam2
+        rows = C - lam0[:, None, None] * np.eye(3)
+        best = np.zeros((len(C), 3))
+        best_n = np.zeros(len(C))
+        for i, j in ((0, 1), (0, 2), (1, 2)):
+            x = np.cross(rows[:, i], rows[:, j])
+            n2 = (x * x).sum(1)
+            better = n2 > best_n
+            best[better], best_n[better] = x[better], n2[better]
+        scale = np.maximum.reduce([np.abs(a), np.abs(d), np.abs(f), np.sqrt(p1), np.full(len(C), 1e-300)])
+        ok = (p > 0) & (best_n > (1e-10 * scale * scale) ** 2)
+        normal = best / np.sqrt(np.where(ok, best_n, 1.0))[:, None]
+    evals = np.stack([lam0, lam1, lam2], 1)
+    if not ok.all():
+        bad = np.flatnonzero(~ok)
+        w, v = np.linalg.eigh(C[bad])
+        evals[bad], normal[bad] = w, v[:, :, 0]
+    return evals, normal
+
+
 def orient_plane(normal: np.ndarray, offset: float) -> np.ndarray:
     """(3,), d -> (4,) float64 [n, d] with |n| = 1 and d ≥ 0."""
     n = np.asarray(normal, np.float64)
@@ -153,6 +192,16 @@ def fit_plane_irls(points: np.ndarray, *, sigma_m: ArrayLike, iterations: int = 
         plane = orient_plane(n, -n @ mu)
         w = weights_for(plane)
     return plane, w
+
+
+def block_mean_2x2(a: np.ndarray) -> np.ndarray:
+    """Means over 2×2 pixel blocks of a float32 image (an odd last row / column is dropped); OpenCV's area
+    resize, several times faster than a numpy reshape-and-sum."""
+    import cv2
+
+    h, w = a.shape[0] // 2, a.shape[1] // 2
+    return cv2.resize(np.ascontiguousarray(a[:2 * h, :2 * w], dtype=np.float32), (w, h),
+                      interpolation=cv2.INTER_AREA)
 
 
 def _cross(a, b) -> np.ndarray:

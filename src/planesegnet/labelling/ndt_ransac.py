@@ -51,8 +51,8 @@ from typing import Optional
 import numpy as np
 
 from ..errors import InputError
-from .geometry import (DepthNoise, estimate_depth_noise, group_by_label, pixel_rays, plane_from_moments,
-                       quadratic_curvature)
+from .geometry import (DepthNoise, eigen_batch, estimate_depth_noise, group_by_label, pixel_rays,
+                       plane_from_moments, quadratic_curvature)
 
 _CONNECTIVITY = 8
 _BRIDGE_KERNEL = np.ones((7, 7), np.uint8)  # missing depth within 3 px of an occluder counts as occluder
@@ -361,11 +361,10 @@ def compute_cells(depth: np.ndarray, intrinsics, params: NDTRansacParams) -> Cel
         info = {}
         idx = np.nonzero(ok)[0]
         if len(idx):
-            evals, evecs = np.linalg.eigh(C[idx])
+            evals, nrm = eigen_batch(C[idx])
             evals = np.maximum(evals, 0.0)
             sig = noise.sigma(mu[idx, 2])
             good = np.sqrt(evals[:, 0]) <= params.cell_thickness_sigma * sig
-            nrm = evecs[:, :, 0]
             flip = (nrm * mu[idx]).sum(1) > 0
             nrm[flip] *= -1
             # normal uncertainty of a plane fit: rho = noise / in-plane spread. The spread is the smaller of the

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import pixel_rays
+from .geometry import block_mean_2x2, pixel_rays
 
 _SCALE = 2                      # grooves are searched in blocks of 2×2 pixels; lengths below are in pixels
 _THETAS = np.deg2rad(np.arange(180) + 0.0)  # line normal directions, 1° apart
@@ -45,14 +45,6 @@ def _middle(a: np.ndarray) -> float:
     """The (upper) median of a non-empty array, without np.median's overhead."""
     k = len(a) // 2
     return float(np.partition(a, k)[k])
-
-
-def _block_mean(a: np.ndarray) -> np.ndarray:
-    """Means over 2×2 blocks (an odd last row / column is dropped)."""
-    import cv2
-
-    h, w = a.shape[0] // _SCALE, a.shape[1] // _SCALE
-    return cv2.resize(np.ascontiguousarray(a[:h * _SCALE, :w * _SCALE]), (w, h), interpolation=cv2.INTER_AREA)
 
 
 def _hough(x: np.ndarray, y: np.ndarray, diag: int) -> np.ndarray:
@@ -104,15 +96,15 @@ def _samples(reg, depth, rx, ry, plane, params):
         return None
     regc = cv2.morphologyEx(reg.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
     m = (regc & (depth > 0)).astype(np.float32)
-    share = _block_mean(m)  # share of each block's pixels that are the instance's, with depth
+    share = block_mean_2x2(m)  # share of each block's pixels that are the instance's, with depth
     ys, xs = np.nonzero(share >= 0.5)  # blocks with at least two of their four pixels
     if len(ys) < 2 * _MIN_CENTRE_SAMPLES:
         return None
-    z = (_block_mean(depth.astype(np.float32) * m)[ys, xs] / share[ys, xs]).astype(np.float64)
+    z = (block_mean_2x2(depth.astype(np.float32) * m)[ys, xs] / share[ys, xs]).astype(np.float64)
     # pinhole rays: x/z depends on the column only, y/z on the row only; a block's ray is its two columns' /
     # rows' mean
-    ray_x = _block_mean(rx[:1, :].repeat(2, 0))[0]
-    ray_y = _block_mean(ry[:, :1].repeat(2, 1))[:, 0]
+    ray_x = block_mean_2x2(rx[:1, :].repeat(2, 0))[0]
+    ray_y = block_mean_2x2(ry[:, :1].repeat(2, 1))[:, 0]
     nr = plane[0] * ray_x[xs] + plane[1] * ray_y[ys] + plane[2]
     ok = np.abs(nr) > 1e-6
     ys, xs, z, nr = ys[ok], xs[ok], z[ok], nr[ok]
