@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from planesegnet.data.rgbd import Intrinsics
-from planesegnet.labelling.geometry import (DepthNoise, estimate_depth_noise, fit_plane_irls, plane_from_moments,
-                                            quadratic_curvature)
+from planesegnet.labelling.geometry import (DepthNoise, block_mean_2x2, eigen_batch, estimate_depth_noise,
+                                            fit_plane_irls, plane_from_moments, quadratic_curvature)
 from planesegnet.labelling.ndt_ransac import NDTRansacParams, compute_cells, prepare_depth
 
 
@@ -81,3 +81,28 @@ def test_cells_are_planar_on_a_plane_and_not_across_a_step():
     # each half is one 64-px unit (coarsest level), nothing straddles the step
     assert (cells.level == 3).sum() == 4 and (cells.unit_of_base >= 0).all()
     assert np.allclose(np.abs(cells.normal[:, 2]), 1.0, atol=1e-3)
+
+
+def test_batched_eigen_decomposition_matches_eigh():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(500, 3, 3))
+    thin = np.linalg.qr(rng.normal(size=(500, 3, 3)))[0]  # flat cells: thickness 1 mm, extent 10 cm
+    covs = np.concatenate([x @ x.transpose(0, 2, 1), thin @ np.diag([1e-6, 1e-2, 2e-2]) @ thin.transpose(0, 2, 1),
+                           np.tile(np.diag([1.0, 1.0, 2.0]), (5, 1, 1)),  # two equal smallest: eigh's fallback
+                           np.zeros((3, 3, 3))])
+    evals, normal = eigen_batch(covs)
+    w, v = np.linalg.eigh(covs)
+    scale = np.maximum(np.abs(w).max(1, keepdims=True), 1e-300)
+    assert (np.abs(evals - w) <= 1e-7 * scale).all()  # near-double roots lose half the digits, as expected
+    assert np.allclose(np.linalg.norm(normal, axis=1), 1.0)
+    # an eigenvector of the smallest eigenvalue (the sign, and within a double eigenvalue the direction, are free)
+    resid = np.einsum("nij,nj->ni", covs, normal) - evals[:, :1] * normal
+    assert (np.abs(resid) <= 1e-7 * scale).all()
+    assert np.allclose(np.abs((normal[:1000] * v[:1000, :, 0]).sum(1)), 1.0)
+
+
+def test_block_means_of_2x2_pixels():
+    a = np.arange(35, dtype=np.float32).reshape(5, 7)
+    expect = a[:4, :6].reshape(2, 2, 3, 2).mean((1, 3))
+    assert np.allclose(block_mean_2x2(a), expect)
+
