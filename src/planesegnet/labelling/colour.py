@@ -11,7 +11,7 @@ many standard errors. This stage, run when the frame has RGB:
 2. For each instance, the connected components (4-connected) of its pixels off the edges are colour regions.
    Each region's mean signed distance to the instance plane (from every second pixel in x and y) is compared
    with its standard error,
-   σ̄ / √(n / ``colour_noise_corr_px``) (sensor noise is correlated over a few pixels, so n pixels are worth
+   σ̄ / √(n / ``noise_corr_px``) (sensor noise is correlated over a few pixels, so n pixels are worth
    fewer independent samples).
 3. A region stands off the plane if that mean is at least ``colour_offset_min_m`` and ``colour_offset_sigma``
    standard errors. The instance's largest region is the plane itself and never stands off.
@@ -92,7 +92,7 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
     with np.errstate(invalid="ignore", divide="ignore"):
         mean = 4.0 * np.bincount(c, weights=r_s, minlength=n) / cnt
         sig = 4.0 * np.bincount(c, weights=params.noise.sigma(z_s), minlength=n) / cnt
-        se = sig / np.sqrt(np.maximum(cnt / params.colour_noise_corr_px, 1.0))
+        se = sig / np.sqrt(np.maximum(cnt / params.noise_corr_px, 1.0))
         off = (cnt >= params.colour_min_region_px) & (np.abs(mean) >= params.colour_offset_min_m) \
             & (np.abs(mean) >= params.colour_offset_sigma * se)
     order = np.flatnonzero(cnt)
@@ -112,7 +112,7 @@ def split_by_colour(labels: np.ndarray, planes: list, rms: list, depth: np.ndarr
     boxes = find_objects(labels, max_label=K)
     labels = labels.copy()
     planes, rms = list(planes), list(rms)
-    corr = params.colour_noise_corr_px
+    corr = params.noise_corr_px
     for lab in candidates:
         if boxes[lab - 1] is None:
             continue

@@ -72,6 +72,8 @@ class NDTRansacParams:
     noise_quadratic_per_m: float = 0.002  # b, 1/metre (σ in metres for z in metres); Kinect v1 ≈ 0.0015–0.004
     estimate_noise: bool = True          # estimate b from the frame itself (second differences of depth) ...
     noise_quadratic_range: tuple = (0.0008, 0.02)  # ... clipped to this range (1/metre)
+    noise_corr_px: float = 9.0           # pixels per independent noise sample (the noise is correlated over a few
+                                         # pixels): standard errors of means over regions and lines use n / this
     # --- NDT cells
     cell_size_px: int = 8                # side of the finest square NDT cell, pixels
     cell_levels: int = 4                 # quadtree levels: cells of 8, 16, 32, 64 px (coarsest planar is used)
@@ -126,7 +128,6 @@ class NDTRansacParams:
     colour_min_region_px: int = 30       # colour regions with fewer valid pixels are not judged
     colour_offset_min_m: float = 0.004   # a region stands off its plane by at least this (metres) ...
     colour_offset_sigma: float = 4.0     # ... and this many standard errors of its mean offset
-    colour_noise_corr_px: float = 9.0    # pixels per independent depth-noise sample (correlated noise)
     colour_close_px: int = 2             # regions on one side join across edge gaps up to 2·this+1 px
     colour_ring_px: int = 6              # a group must also stand off the plane pixels this close around it
     # --- seam stage: coplanar surfaces a narrow gap separates (see labelling/seams.py)
@@ -136,7 +137,6 @@ class NDTRansacParams:
     seam_min_length_px: int = 25         # shortest groove (pixels along it)
     seam_min_depth_m: float = 0.004      # a groove lies this far (metres) behind the pixels beside it ...
     seam_sigma: float = 5.0              # ... and this many standard errors
-    seam_noise_corr_px: float = 9.0      # pixels per independent depth-noise sample (correlated noise)
     seam_min_thickness_px: int = 15      # a piece must be this thick across the cut (pixels)
     seam_max_lines: int = 8              # grooves per instance, at most
     # --- instances and clean-up

@@ -79,7 +79,7 @@ def _is_groove(xs, ys, r, behind, sd, c, s, rho, params) -> bool:
     if min(n_left, n_right) < _SIDE_FILL * n_centre * (hi - lo) / (2 * centre_px):  # along the border
         return False
     g = r[centre].mean() - 0.5 * (r[left].mean() + r[right].mean())
-    corr = max(params.seam_noise_corr_px / _SCALE ** 2, 1.0)  # blocks per independent noise sample
+    corr = max(params.noise_corr_px / _SCALE ** 2, 1.0)  # blocks per independent noise sample
     se = sd * np.sqrt(corr / n_centre + corr / (2 * min(n_left, n_right)))
     if g < params.seam_sigma * se:
         return False
