@@ -30,8 +30,9 @@ import numpy as np
 from .geometry import block_mean_2x2, pixel_rays
 
 _SCALE = 2                      # grooves are searched in blocks of 2×2 pixels; lengths below are in pixels
-_THETAS = np.deg2rad(np.arange(180) + 0.0)  # line normal directions, 1° apart
+_THETAS = np.deg2rad(np.arange(180.0))  # line normal directions, 1° apart
 _COS, _SIN = np.cos(_THETAS), np.sin(_THETAS)
+_COS32, _SIN32 = _COS.astype(np.float32), _SIN.astype(np.float32)  # for the Hough votes
 _CENTRE_PX = 1.5                # the groove: pixels this close to the line
 _SIDE_PX = (3.5, 7.0)           # its surroundings: pixels this far on either side
 _SIDE_FILL = 0.8                # each side needs this share of the pixels a full band would have
@@ -50,8 +51,7 @@ def _middle(a: np.ndarray) -> float:
 def _hough(x: np.ndarray, y: np.ndarray, diag: int) -> np.ndarray:
     """(2·diag + 1, 180) vote counts of points (x, y) over lines x·cos θ + y·sin θ = ρ (1-pixel ρ bins)."""
     nt = len(_THETAS)
-    rho = x.astype(np.float32)[:, None] * _COS.astype(np.float32) + y.astype(np.float32)[:, None] * \
-        _SIN.astype(np.float32)
+    rho = x.astype(np.float32)[:, None] * _COS32 + y.astype(np.float32)[:, None] * _SIN32
     idx = (rho + diag).astype(np.int64) * nt + np.arange(nt)
     return np.bincount(idx.ravel(), minlength=(2 * diag + 1) * nt).reshape(2 * diag + 1, nt).astype(np.float64)
 
