@@ -3,6 +3,7 @@
     .venv/bin/python bench/bench_labeller.py                       # 30 synthetic 640x480 frames + ScanNet samples
     .venv/bin/python bench/bench_labeller.py --frames 60 --json
     .venv/bin/python bench/bench_labeller.py --planes-per-frame 8-12   # frames like the issue's anchor set
+    .venv/bin/python bench/bench_labeller.py --planes-per-frame 8-12 --oracles   # bounds for better splitting
 
 Data: ``planesegnet.synth.render_scene(seed, W, H)`` frames (seeds --seed .. --seed+N-1, exact plane instances,
 Kinect-like depth noise; ground-truth instances smaller than --min-plane-fraction of the image are unlabelled, as
@@ -44,6 +45,9 @@ def _parse():
     p.add_argument("--no-open3d", action="store_true", help="skip the Open3D baselines even if importable")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the Markdown table")
     p.add_argument("--per-frame", action="store_true", help="also print per-frame metrics")
+    p.add_argument("--oracles", action="store_true",
+                   help="instead: upper bounds for better splitting, from oracles that let the synthetic ground "
+                        "truth decide which of the labeller's instances to cut (bench/labeller_oracles.py)")
     return p.parse_args()
 
 
@@ -227,6 +231,8 @@ def main():
         datasets.append(("ScanNet 256x192 (PlaneNet GT, 3 frames)", list(scannet_frames(scannet))))
     else:
         print(f"note: {scannet} absent, ScanNet samples skipped", file=sys.stderr)
+    if ARGS.oracles:
+        return print_oracles([d for d in datasets if d[0].startswith("synthetic")])
     methods = [("NDT-RANSAC (ours, RGB-D)", ndt_ransac), ("NDT-RANSAC (ours, depth only)", ndt_ransac_depth)]
     if not ARGS.no_open3d:
         try:
@@ -266,6 +272,27 @@ def main():
         for r in results:
             for row in r["per_frame"]:
                 print(r["method"], row)
+
+
+def print_oracles(datasets):
+    """The labeller (RGB-D) and each oracle of labeller_oracles.py on the same frames."""
+    from labeller_oracles import oracles
+
+    params = NDTRansacParams()
+    print("| data | labels | recall@0.5 | SC | VOI (bits) |\n|---|---|---|---|---|")
+    for dname, frames in datasets:
+        sums = {}
+        for name, rgb, depth, k, gt in frames:
+            pred = ndt_ransac(rgb, depth, k, name)
+            for what, labels in {"NDT-RANSAC (ours, RGB-D)": pred, **oracles(pred, gt, rgb, params)}.items():
+                m = evaluate_frame(gt, labels, depth)
+                acc = sums.setdefault(what, [0, 0, [], []])
+                acc[0] += m["recalled"]
+                acc[1] += m["gt_planes"]
+                acc[2].append(m["sc"])
+                acc[3].append(m["voi"])
+        for what, (rec, tot, sc, voi) in sums.items():
+            print(f"| {dname} | {what} | {rec / max(tot, 1):.3f} | {np.mean(sc):.3f} | {np.mean(voi):.3f} |")
 
 
 if __name__ == "__main__":
