@@ -95,3 +95,20 @@ def test_stage_handles_empty_tiny_and_border_instances(scene):
     no_depth[100:140, 100:140] = 0
     new, planes, rms = split_at_grooves(labels, [plane] * 3, [0.0] * 3, no_depth, k, params, refit)
     assert np.array_equal(new, labels) and len(planes) == 3 and not calls
+
+
+def test_a_line_of_outliers_is_not_a_groove(scene):
+    """Real depth maps have flying pixels far behind a surface, often in lines along the edge of a hole. A
+    sparse line of them raises the Hough votes and the mean depth along the line like a gap does, but a gap
+    makes the whole line deep: the share test tells them apart."""
+    s = _doors(scene, gap_m=0.0)  # one flat surface
+    depth, _, _ = s.render(noise_per_m=0.004, seed=2)
+    rng = np.random.default_rng(4)
+    ys = np.arange(40, 200)
+    ys = ys[rng.random(len(ys)) < 0.15]  # 15 % of a 160-pixel line, 2 px wide, 20 cm behind the surface
+    depth[ys, 160:162] += 0.2
+    without = segment_planes(depth, s.K, NDTRansacParams(seam_share_sigma=0.0))
+    plain = segment_planes(depth, s.K, NDTRansacParams(seam_split=False))
+    assert len(without) > len(plain)  # the mean test alone takes the line for a groove and cuts the surface
+    on = segment_planes(depth, s.K)
+    assert np.array_equal(on.labels, plain.labels)

@@ -137,6 +137,7 @@ class NDTRansacParams:
     seam_min_length_px: int = 25         # shortest groove (pixels along it)
     seam_min_depth_m: float = 0.004      # a groove lies this far (metres) behind the pixels beside it ...
     seam_sigma: float = 5.0              # ... and this many standard errors
+    seam_share_sigma: float = 3.0        # ... and more of its pixels are deep than beside it, by this many σ
     seam_min_thickness_px: int = 15      # a piece must be this thick across the cut (pixels)
     seam_max_lines: int = 8              # grooves per instance, at most
     # --- instances and clean-up

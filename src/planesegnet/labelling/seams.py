@@ -16,7 +16,10 @@ quarter of the work; the cut itself is made at full resolution):
    noisy region, does not).
 3. A candidate is a groove if it is at least ``seam_min_length_px`` long and its pixels (within 1.5 px of
    the line) lie on average at least ``seam_min_depth_m`` and ``seam_sigma`` standard errors behind the
-   pixels 3.5–7 px on either side, both sides well filled (so not a line along the instance's border).
+   pixels 3.5–7 px on either side, both sides well filled (so not a line along the instance's border), and
+   more of its pixels than of theirs lie over one robust deviation behind the sides' median, by
+   ``seam_share_sigma`` binomial standard errors: a gap makes the whole line deep, while a few outliers far
+   behind (flying pixels along a hole in real depth maps, which also raise the Hough votes) move only the mean.
 4. The instance is cut along its grooves. Pieces of at least the minimum instance area that are at least
    ``seam_min_thickness_px`` thick across the cut become instances of their own (refitted by IRLS); the cut
    pixels and slivers join the nearest piece.
@@ -39,6 +42,7 @@ _SIDE_FILL = 0.8                # each side needs this share of the pixels a ful
 _MIN_CENTRE_SAMPLES = 10        # a groove needs at least this many (block) samples on its line
 _MAX_CANDIDATES = 12            # Hough maxima verified per instance
 _CUT_HALF_WIDTH_PX = 1.5        # the cut removes pixels this close to a groove line
+_SHARE_DEEP_SD = 1.0            # the share test counts samples this many robust deviations behind the sides
 _MIN_INSTANCE_AREAS = 4         # instances smaller than this many minimum instance areas are not searched
 
 
@@ -83,7 +87,13 @@ def _is_groove(xs, ys, r, behind, sd, c, s, rho, params) -> bool:
     se = sd * np.sqrt(corr / n_centre + corr / (2 * min(n_left, n_right)))
     if g < params.seam_sigma * se:
         return False
-    return behind[centre].mean() - 0.5 * (behind[left].mean() + behind[right].mean()) >= params.seam_min_depth_m
+    if behind[centre].mean() - 0.5 * (behind[left].mean() + behind[right].mean()) < params.seam_min_depth_m:
+        return False
+    sides = r[left | right]
+    cut = _middle(sides) + _SHARE_DEEP_SD * sd
+    share_c, share_s = float(np.mean(r[centre] > cut)), float(np.mean(sides > cut))
+    n_eff = max(n_centre / corr, 1.0)
+    return share_c - share_s >= params.seam_share_sigma * np.sqrt(max(share_s * (1.0 - share_s), 1e-3) / n_eff)
 
 
 def _samples(reg, depth, rx, ry, plane, params):
