@@ -284,7 +284,7 @@ def print_oracles(datasets):
         sums = {}
         for name, rgb, depth, k, gt in frames:
             pred = ndt_ransac(rgb, depth, k, name)
-            for what, labels in {"NDT-RANSAC (ours, RGB-D)": pred, **oracles(pred, gt, rgb, params)}.items():
+            for what, labels in {"NDT-RANSAC (ours, RGB-D)": pred, **oracles(pred, gt, rgb, depth, params)}.items():
                 m = evaluate_frame(gt, labels, depth)
                 acc = sums.setdefault(what, [0, 0, [], []])
                 acc[0] += m["recalled"]

@@ -9,6 +9,7 @@ same kind of cut without the ground truth:
 - ``colour_region_oracle``: an instance's colour regions (components of the pixels off ``colour_edges``, the
   colour stage's candidates) become instances when the ground truth under them differs from that under the
   instance's largest region — the bound for cutting along colour edges;
+- ``perfect_merges``: instances that lie (≥ 80 %) on one ground-truth plane joined — the bound for merging;
 - ``colour_line_oracle``: straight thin dark or bright lines inside an instance (Hessian of CIELAB L, a Hough
   transform with orientation-consistent votes; the kind of line a gap between two cabinet doors draws) are cut
   along (``planesegnet.labelling.seams``' piece rules) when the ground truth 4 px to either side differs along
@@ -40,6 +41,21 @@ def perfect_splits(pred: np.ndarray, gt: np.ndarray, min_px: int) -> np.ndarray:
         new[mine[cnt[mine] < min_px]] = new[big]
     new[owner == 0] = 0
     return new[inv].reshape(pred.shape)
+
+
+def perfect_merges(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray, purity: float = 0.8) -> np.ndarray:
+    """Instances with >= purity of their valid pixels on one ground-truth plane joined with the others on it."""
+    K = int(pred.max())
+    t = np.bincount(gt[valid].astype(np.int64) * (K + 1) + pred[valid], minlength=(int(gt.max()) + 1) * (K + 1))
+    t = t.reshape(-1, K + 1)
+    target = np.arange(K + 1)
+    first = {}
+    for p in range(1, K + 1):
+        col = t[:, p]
+        g = int(np.argmax(col))
+        if col.sum() and g > 0 and col[g] >= purity * col.sum():
+            target[p] = first.setdefault(g, p)
+    return target[pred]
 
 
 def _majority(gt_pixels: np.ndarray) -> int:
@@ -191,12 +207,16 @@ def colour_line_oracle(pred, gt, rgb, params, side_px=4, agree=0.6) -> np.ndarra
     return out
 
 
-def oracles(pred, gt, rgb, params) -> dict:
+def oracles(pred, gt, rgb, depth, params) -> dict:
     """name -> oracle labels for one frame (rgb may be None: colour oracles are skipped)."""
-    res = {"perfect splits": perfect_splits(pred, gt, _min_area(params, pred.shape))}
+    valid = depth > 0
+    res = {"perfect splits": perfect_splits(pred, gt, _min_area(params, pred.shape)),
+           "perfect merges": perfect_merges(pred, gt, valid)}
     if rgb is not None:
         regions = colour_region_oracle(pred, gt, rgb, params)
         res["colour regions (oracle)"] = regions
         res["colour lines (oracle)"] = colour_line_oracle(pred, gt, rgb, params)
-        res["colour regions, then lines (oracle)"] = colour_line_oracle(regions, gt, rgb, params)
+        both = colour_line_oracle(regions, gt, rgb, params)
+        res["colour regions, then lines (oracle)"] = both
+        res["both, then perfect merges"] = perfect_merges(both, gt, valid)
     return res

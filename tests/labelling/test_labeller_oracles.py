@@ -8,7 +8,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
 
-from labeller_oracles import colour_line_oracle, colour_region_oracle, perfect_splits  # noqa: E402
+from labeller_oracles import colour_line_oracle, colour_region_oracle, perfect_merges, perfect_splits  # noqa: E402
 from planesegnet.labelling.metrics import evaluate_frame  # noqa: E402
 from planesegnet.labelling.ndt_ransac import NDTRansacParams  # noqa: E402
 
@@ -58,3 +58,14 @@ def test_colour_region_oracle_splits_regions_of_another_plane(params):
     assert evaluate_frame(gt, out, np.ones((H, W), np.float32))["recalled"] == 2
     one = (gt > 0).astype(np.int32)
     assert len(np.unique(colour_region_oracle(pred, one, rgb, params)[pred > 0])) == 1
+
+
+def test_perfect_merges_join_fragments_of_one_plane_only(params):
+    gt, _, _ = _two_doors(40)
+    pred = np.zeros((H, W), np.int32)
+    pred[10:60, 10:79], pred[60:110, 10:79] = 1, 2  # the left door in two fragments
+    pred[10:110, 79:150] = 3  # the gap and the right door: ~3 % on the left door
+    out = perfect_merges(pred, gt, np.ones((H, W), bool))
+    assert out[20, 20] == out[80, 20] != out[50, 120]
+    assert evaluate_frame(gt, out, np.ones((H, W), np.float32))["recalled"] == 2
+    assert np.array_equal(perfect_merges(pred, gt, np.ones((H, W), bool), purity=1.01), pred)
