@@ -22,11 +22,12 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt, find_objects
 
 from planesegnet.labelling.colour import colour_edges
+from planesegnet.labelling.ndt_ransac import _min_area as min_instance_area
 from planesegnet.labelling.seams import _pieces
 
 
 def _min_area(params, shape) -> int:
-    return max(params.min_plane_area_px, int(params.min_plane_area_fraction * shape[0] * shape[1]))
+    return min_instance_area(*shape, params)
 
 
 def perfect_splits(pred: np.ndarray, gt: np.ndarray, min_px: int) -> np.ndarray:
@@ -65,7 +66,7 @@ def _majority(gt_pixels: np.ndarray) -> int:
 def colour_region_oracle(pred, gt, rgb, params, low=10.0, high=30.0) -> np.ndarray:
     """Colour regions of each instance whose ground truth differs from the instance's main region's, split off."""
     h, w = pred.shape
-    min_group = _min_area(params, pred.shape)
+    min_group = _min_area(params, (h, w))
     edges = colour_edges(rgb, low, high, params.colour_blur_px)
     inside = (pred > 0) & ~edges
     _, comp = cv2.connectedComponents(inside.astype(np.uint8), connectivity=4, ltype=cv2.CV_32S)
