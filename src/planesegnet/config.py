@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Union
 
 import yaml
 
@@ -146,10 +147,60 @@ class AugmentConfig:
 
 
 @dataclass(frozen=True)
+class DataSource:
+    """One dataset of a training mixture (an entry of ``train.data`` in its list form)."""
+    # dataset folder (with annotations.json) or a COCO .json
+    annotations: str = ""
+    # folder that image file_names are relative to (default: the dataset folder / annotation file's folder)
+    images: str = ""
+    # sampling weight: each training sample comes from this dataset with probability weight / sum of weights,
+    # whatever the dataset's size (0: listed but never drawn)
+    weight: float = 1.0
+    # name in the logs and the model's metadata (default: the folder name, or the file's stem)
+    name: str = ""
+
+
+def _parse_data(value, where: str):
+    """train.data: a path (one dataset, as always) or a list of DataSource mappings (a weighted mixture)."""
+    if value is None or isinstance(value, str):
+        return value or ""
+    if isinstance(value, dict):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ValueError(f"{where}: expected a dataset path or a non-empty list of "
+                         f"{{annotations: PATH, images: DIR, weight: W}} entries, got {value!r}")
+    entries = []
+    for k, item in enumerate(value):
+        at = f"{where}[{k}]"
+        if isinstance(item, str):
+            item = {"annotations": item}
+        if isinstance(item, DataSource):
+            entry = item
+        else:
+            entry = from_dict(DataSource, item, at)
+        if not entry.annotations:
+            raise ValueError(f"{at}: no annotations (give annotations: a dataset folder or a COCO .json)")
+        if not math.isfinite(entry.weight) or entry.weight < 0:
+            raise ValueError(f"{at} ({entry.annotations}): weight {entry.weight:g} must be a finite number >= 0")
+        entries.append(entry)
+    if not any(e.weight > 0 for e in entries):
+        raise ValueError(f"{where}: every weight is 0; at least one dataset must be drawn")
+    names = [e.name for e in entries if e.name]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"{where}: the name {dup[0]!r} is given to more than one dataset")
+    return tuple(entries)
+
+
+@dataclass(frozen=True)
 class TrainConfig:
-    data: str = ""  # folder with rgb/ + annotations.json (planeseg synth / planeseg label output), or a COCO .json
+    # one dataset: a folder with rgb/ + annotations.json (planeseg synth / planeseg label output), or a COCO .json;
+    # several, drawn by weight (docs/TRAINING.md, "Training on mixtures"), as a list of DataSource mappings:
+    #   data: [{annotations: data/synth, weight: 0.6}, {annotations: labels/tum.json, images: DIR, weight: 0.4}]
+    # (key=value: "train.data=[{annotations: data/synth, weight: 0.6}, {annotations: labels/tum, weight: 0.4}]")
+    data: Union[str, tuple] = field(default="", metadata={"parse": _parse_data})
     val_data: str = ""  # the same for validation (AP every val_every epochs); empty: no validation
-    # folder that image file_names are relative to (default: the folder of the annotation file)
+    # folder that image file_names are relative to (default: the folder of the annotation file); single form only
     images: str = ""
     val_images: str = ""
     # auto (cuda if available, else cpu) | cpu | cuda | cuda:N
@@ -233,11 +284,17 @@ def _coerce(value: Any, annotation, where: str):
     if annotation is int:
         if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
             raise ValueError(f"{where}: expected an integer, got {value!r}")
-        return int(value)
+        try:
+            return int(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected an integer, got {value!r}") from None
     if annotation is float:
         if isinstance(value, bool):
             raise ValueError(f"{where}: expected a number, got {value!r}")
-        return float(value)
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected a number, got {value!r}") from None
     if annotation is str:
         return str(value)
     return value
@@ -259,7 +316,9 @@ def from_dict(cls, data: dict, where: str = ""):
             continue
         key = f"{where}.{f.name}" if where else f.name
         hint = hints[f.name]
-        if is_dataclass(hint):
+        if "parse" in f.metadata:  # a field with its own parser (train.data: a path or a list of mappings)
+            kwargs[f.name] = f.metadata["parse"](data[f.name], key)
+        elif is_dataclass(hint):
             kwargs[f.name] = from_dict(hint, data[f.name], key)
         else:
             kwargs[f.name] = _coerce(data[f.name], hint, key)

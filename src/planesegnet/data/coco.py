@@ -326,13 +326,18 @@ class PlaneDataset(torch.utils.data.Dataset):
         return PlaneSample(image=image, masks=masks, boxes=tight_boxes(masks), labels=rec.labels.copy(),
                            planes=rec.planes.copy(), depth=depth, image_id=rec.image_id, file_name=rec.file_name)
 
-    def rng_for(self, epoch: int, index: int) -> np.random.Generator:
-        """The augmentation randomness of one sample: a pure function of (seed, epoch, index)."""
-        return np.random.default_rng([self.seed, int(epoch), int(index)])
+    def rng_for(self, epoch: int, index: int, draw: Optional[int] = None) -> np.random.Generator:
+        """The augmentation randomness of one sample: a pure function of (seed, epoch, index), and of ``draw``
+        where one epoch may draw the same image more than once (a mixture, ``data.mixture``)."""
+        key = [self.seed, int(epoch), int(index)] + ([] if draw is None else [int(draw)])
+        return np.random.default_rng(key)
 
     def __getitem__(self, key) -> Union[TrainItem, SkippedItem]:
-        """key: an index, or (epoch, index) (what ``planesegnet.engine.sampler`` yields)."""
-        epoch, index = key if isinstance(key, tuple) else (0, key)
+        """key: an index, (epoch, index) (what ``planesegnet.engine.sampler`` yields) or (epoch, index, draw)."""
+        if not isinstance(key, tuple):
+            key = (0, key)
+        epoch, index = key[:2]
+        draw = key[2] if len(key) > 2 else None
         try:
             sample = self.load(index)
         except InputError as e:
@@ -341,8 +346,9 @@ class PlaneDataset(torch.utils.data.Dataset):
             rec = self.records[index]
             return SkippedItem(rec.image_id, rec.file_name, str(e))
         if self.augment is not None:
-            sample = augment_sample(sample, self.rng_for(epoch, index), cfg=self.augment, input_size=self.input_size,
-                                    fill=self.fill, min_instance_area_px=self.min_instance_area_px)
+            sample = augment_sample(sample, self.rng_for(epoch, index, draw), cfg=self.augment,
+                                    input_size=self.input_size, fill=self.fill,
+                                    min_instance_area_px=self.min_instance_area_px)
         else:
             sample = letterbox_sample(sample, input_size=self.input_size,
                                       min_instance_area_px=self.min_instance_area_px)

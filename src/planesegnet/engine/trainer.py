@@ -20,7 +20,9 @@ final model: ``PlaneSegNet.save`` with data path, seed, iterations and final los
 Reproducibility: the model is initialised from ``train.seed``; the data order is a function of (seed, epoch) and
 each sample's augmentation of (seed, epoch, index) (see ``EpochBatchSampler``, ``PlaneDataset``); the mask-subset
 draw of the loss of (seed, iteration, rank). A resumed run therefore continues exactly where the interrupted one
-was; the torch / Python RNG states are saved as well for anything else that draws from them.
+was; the torch / Python RNG states are saved as well for anything else that draws from them. ``train.data`` as a
+list of datasets with weights is a mixture (``data.mixture``): each sample's dataset is drawn by weight
+(``MixtureBatchSampler``, a pure function of (seed, epoch) as well), and the log counts the draws per dataset.
 """
 from __future__ import annotations
 
@@ -44,13 +46,14 @@ from tqdm import tqdm
 from ..config import Config, to_dict
 from ..data.coco import PlaneDataset, resolve_annotations
 from ..data.collate import Batch, collate
+from ..data.mixture import MixtureDataset, data_sources
 from ..errors import PlaneSegError
 from ..losses import LOSS_NAMES, compute_losses, loss_weights, match_batch, weighted_sum
 from ..model.network import PlaneSegModel, build_model
 from ..utils.io import atomic_path, write_bytes_atomic
 from .distributed import DistContext, all_reduce_sum, barrier, resolve_device
 from .metrics_log import CSVLog, TensorBoardLog
-from .sampler import EpochBatchSampler
+from .sampler import EpochBatchSampler, MixtureBatchSampler
 from .schedule import OPTIMIZERS, build_optimizer, learning_rate
 
 CHECKPOINT_FORMAT = "planesegnet-train-checkpoint/1"
@@ -129,6 +132,8 @@ class Trainer:
         if not tc.data:
             raise PlaneSegError("train.data is not set: give the dataset folder (planeseg synth / planeseg label "
                                 "output) or its annotations.json, e.g. train.data=data/synth")
+        if not isinstance(tc.data, str):
+            data_sources(tc.data, tc.images)  # each entry's files exist: an error names the entry, before any work
         if tc.optimizer not in OPTIMIZERS:
             raise PlaneSegError(f"train.optimizer={tc.optimizer!r}: expected one of {', '.join(OPTIMIZERS)}")
         if tc.batch_size < 1 or tc.batch_size % self.ctx.world_size:
@@ -155,6 +160,30 @@ class Trainer:
         return PlaneDataset.from_path(path, images_dir=images or None, input_size=(m.input.height, m.input.width),
                                       augment=aug, mean=m.input.mean, std=m.input.std, seed=self.tc.seed,
                                       on_error=self.tc.on_bad_data, min_instance_area_px=self.tc.min_instance_area_px)
+
+    def _training_data(self) -> tuple:
+        """-> (dataset, sampler): one dataset in a fixed-size epoch order (train.data a path), or a mixture drawn
+        by weight (train.data a list; ``data.mixture``, ``MixtureBatchSampler``)."""
+        tc, ctx = self.tc, self.ctx
+        if isinstance(tc.data, str):
+            dataset = self._dataset(tc.data, tc.images, augment=True)
+            self.info(dataset.report.summary())
+            return dataset, EpochBatchSampler(len(dataset), global_batch_size=tc.batch_size, rank=ctx.rank,
+                                              world_size=ctx.world_size, seed=tc.seed)
+        sources = data_sources(tc.data, tc.images)
+        dataset = MixtureDataset([self._dataset(s.annotations, s.images, augment=True) for s in sources], sources)
+        self.info(dataset.summary())
+        return dataset, MixtureBatchSampler(dataset.sizes, dataset.weights, global_batch_size=tc.batch_size,
+                                            rank=ctx.rank, world_size=ctx.world_size, seed=tc.seed)
+
+    def _data_metadata(self, steps: int):
+        """The model file's record of its training data: the path, or per dataset its files, weight and draws."""
+        if isinstance(self.tc.data, str):
+            return str(Path(self.tc.data).resolve())
+        drawn = self._sampler.drawn_counts(steps).tolist()
+        return [{"name": s.name, "annotations": str(Path(s.annotations).resolve()),
+                 "images": str(Path(s.images).resolve()) if s.images else "", "weight": s.weight, "drawn": n}
+                for s, n in zip(self._train_set.sources, drawn)]
 
     def _build_model(self) -> torch.nn.Module:
         torch.manual_seed(self.tc.seed)
@@ -313,15 +342,14 @@ class Trainer:
             torch.backends.cudnn.benchmark = True
         random.seed(tc.seed)
 
-        dataset = self._dataset(tc.data, tc.images, augment=True)
-        sampler = EpochBatchSampler(len(dataset), global_batch_size=tc.batch_size, rank=ctx.rank,
-                                    world_size=ctx.world_size, seed=tc.seed)
+        dataset, sampler = self._training_data()
+        self._train_set, self._sampler = dataset, sampler
+        mixture = dataset if isinstance(dataset, MixtureDataset) else None
         ipe = sampler.batches_per_epoch
         if ipe == 0:
-            raise PlaneSegError(f"{tc.data}: {len(dataset)} usable images, fewer than one batch of "
-                                f"train.batch_size={tc.batch_size}")
+            raise PlaneSegError(f"{tc.data if mixture is None else 'train.data'}: {len(dataset)} usable images, "
+                                f"fewer than one batch of train.batch_size={tc.batch_size}")
         total_iters = tc.max_iters if tc.max_iters > 0 else tc.epochs * ipe
-        self.info(dataset.report.summary())
         val = self._validation_set()
 
         net = self._build_model()
@@ -421,6 +449,9 @@ class Trainer:
                                **{k: float(np.mean(v)) for k, v in window.items()},
                                "images_per_s": rate, "data_s": data_s, "step_s": step_s,
                                "skipped_steps": state["skipped_steps"], "skipped_images": state["skipped_images"]}
+                        if mixture is not None:  # samples drawn so far from each dataset, all processes together
+                            row.update({f"drawn_{name}": int(n) for name, n in
+                                        zip(mixture.names, sampler.drawn_counts(step))})
                         self._last_window = {k: float(np.mean(v)) for k, v in window.items()}
                         window = {}
                         if ctx.is_main:
@@ -466,7 +497,7 @@ class Trainer:
         model_path = None
         if not interrupted and ctx.is_main:
             metadata = {
-                "data": str(Path(tc.data).resolve()),
+                "data": self._data_metadata(step),
                 "val_data": str(Path(tc.val_data).resolve()) if tc.val_data else "",
                 "seed": tc.seed, "iterations": step, "epochs": round(step / ipe, 4),
                 "batch_size": tc.batch_size, "processes": ctx.world_size,
@@ -477,6 +508,10 @@ class Trainer:
             self.info(f"model written to {model_path}")
         elif interrupted:
             self.info(f"stopped at iteration {step}/{total_iters}; continue with --resume ({ckpt_path})")
+        if mixture is not None:
+            drawn = sampler.drawn_counts(step)
+            self.info("samples drawn per dataset: " + ", ".join(
+                f"{name} {int(n)} ({100 * n / max(drawn.sum(), 1):.1f} %)" for name, n in zip(mixture.names, drawn)))
         barrier(ctx)
         return TrainResult(out_dir=self.out, model_path=model_path, checkpoint_path=ckpt_path, iterations=step,
                            epochs_completed=step // ipe, final_losses=final_losses, validation=last_val,
@@ -497,7 +532,7 @@ class Trainer:
             if math.isfinite(ap) and ap > state["best_mask_AP50"]:
                 state["best_mask_AP50"] = ap
                 self._save_model(model, self.out / "model_best.safetensors",
-                                 _json_safe({"data": str(Path(self.tc.data).resolve()), "seed": self.tc.seed,
+                                 _json_safe({"data": self._data_metadata(step), "seed": self.tc.seed,
                                              "iterations": step, "validation": metrics}))
         return metrics
 
