@@ -1,19 +1,27 @@
 """ONNX export (lite and r50 at tiny sizes): one self-describing file, and onnxruntime's planes equal torch's on a
 second input unlike the one the export traced (boxes within 0.5 px, mask IoU >= 0.99, same number of planes).
-Then the onnxruntime backend behind the PlaneSegNet API (same interface, `bench` keys) and int8 quantisation, on
-the same lite export (exports cost seconds each, so every test here shares the two)."""
+Then the onnxruntime backend behind the PlaneSegNet API (same interface, `bench` keys), on the same lite export
+(exports cost seconds each, so every test here shares the two), and int8 quantisation of the bundled trained model,
+judged by its detections."""
 import json
+from pathlib import Path
 
+import cv2
 import numpy as np
 import onnx
 import pytest
 import torch
+from onnx import numpy_helper
+from PIL import Image
+
+import planesegnet
 
 from planesegnet import Planes, PlaneSegNet
 from planesegnet.engine.export import (FORMAT, OUTPUT_NAMES, export_config, export_onnx, quantize_int8,
                                        read_onnx_metadata)
 from planesegnet.engine.onnx_runtime import OnnxGraph, OnnxPlaneSegNet, session_options
 from planesegnet.errors import ModelFileError, PlaneSegError
+from planesegnet.ops.boxes import box_iou
 from planesegnet.ops.masks import assemble_mask_logits
 
 CONFIGS = {
@@ -240,24 +248,114 @@ def test_bench_reports_the_same_keys_for_onnx(lite, monkeypatch):
     assert result["fps"] == pytest.approx(1000.0 / result["ms"]["total"], rel=0.01)
 
 
-def test_int8_quantisation_is_smaller_and_close(lite, tmp_path, tmp_path_factory):
-    torch_model, f_model = lite
-    fp32 = export_once("lite", tmp_path_factory)[2]
-    calibration = [torch_model.preprocess([scene(120, 160, 20 + i)])[0].contiguous().numpy() for i in range(4)]
-    int8 = quantize_int8(fp32, tmp_path / "int8.onnx", calibration)
+SAMPLES = Path(planesegnet.__file__).parent / "assets" / "samples"
+
+
+@pytest.fixture(scope="module")
+def bundled_int8(tmp_path_factory):
+    """(fp32 path, int8 path, fp32 model, int8 model) of the bundled trained model, both through onnxruntime,
+    int8 calibrated on three bundled synthetic samples. A trained model, not a random one: only its detections
+    mean something to compare (a random head gives a hundred near-tied planes whose set and order any rounding
+    reshuffles)."""
+    tmp = tmp_path_factory.mktemp("int8")
+    fp32 = tmp / "bundled.onnx"
+    export_onnx(PlaneSegNet.from_pretrained(), fp32)
+    f_model = OnnxPlaneSegNet.from_file(fp32)
+    calibration = [f_model.preprocess([sample(n)])[0].contiguous().numpy() for n in ("synth_1", "synth_2", "synth_3")]
+    int8 = quantize_int8(fp32, tmp / "int8.onnx", calibration)
+    return fp32, int8, f_model, OnnxPlaneSegNet.from_file(int8)
+
+
+def sample(name: str) -> np.ndarray:
+    return np.asarray(Image.open(SAMPLES / f"{name}.png").convert("RGB"))
+
+
+def int8_disagreements(ref: Planes, got: Planes, *, threshold: float, cell_px: float) -> list[str]:
+    """How the int8 planes ``got`` differ from the fp32 planes ``ref`` (same graph, same image) by more than int8
+    rounding explains; [] if they agree.
+
+    One error budget for every head output: int8 rounds each activation to 1/255 of its calibrated range, and over
+    the ~20 quantised layers of the lite network these roundings add up to a few tenths of a unit on the outputs;
+    eps = 0.4 (a logit, or a box delta) bounds that with room. Everything below follows from eps:
+    - the same plane is the one of mask IoU >= 0.5, the criterion AP50 counts a detection by;
+    - a score is a softmax of two logits, slope <= 1/4, so scores move <= eps/4 = 0.1: a plane scoring within 0.1
+      of the threshold may exist on one side only, any other must be paired;
+    - a mask is the bilinear interpolation of prototype-resolution logits, thresholded at 0: an eps-small logit
+      error moves its boundary by less than half a prototype cell (the logit changes by more than that across half
+      a cell wherever the boundary is sharp), so the mean boundary displacement |A xor B| / boundary length of A
+      must stay under cell_px / 2 (a cell measured in image pixels);
+    - boxes decode deltas in units of 0.1 (centre) and 0.2 (log size) of the anchor, about the box's own size, so
+      eps moves each edge by <= 0.2 eps = 8 % of the side: box IoU >= (1 - 2 * 0.08)^2 ~ 0.7.
+    A broken quantisation (wrong scales, wrong calibration, saturating kernels) moves outputs by whole units and
+    fails this; the test below checks one such model does."""
+    margin, min_box_iou = 0.1, 0.7
+    inter = ref.masks.flatten(1).float() @ got.masks.flatten(1).float().T
+    area_ref, area_got = ref.masks.flatten(1).sum(1).float(), got.masks.flatten(1).sum(1).float()
+    iou = inter / (area_ref[:, None] + area_got[None, :] - inter).clamp(min=1)
+    pairs, paired_ref, paired_got = [], set(), set()
+    for k in iou.flatten().argsort(descending=True).tolist():  # greedy, best overlap first, as COCO matching
+        i, j = divmod(k, iou.shape[1])
+        if iou[i, j] < 0.5:
+            break
+        if i not in paired_ref and j not in paired_got:
+            pairs.append((i, j))
+            paired_ref.add(i)
+            paired_got.add(j)
+    problems = [f"fp32 plane {i} (score {float(ref.scores[i]):.2f}) has no int8 partner" for i in range(len(ref))
+                if i not in paired_ref and ref.scores[i] >= threshold + margin]
+    problems += [f"int8 plane {j} (score {float(got.scores[j]):.2f}) has no fp32 partner" for j in range(len(got))
+                 if j not in paired_got and got.scores[j] >= threshold + margin]
+    for i, j in pairs:
+        a, b = ref.masks[i].numpy().astype(np.uint8), got.masks[j].numpy().astype(np.uint8)
+        boundary = int((a - cv2.erode(a, np.ones((3, 3), np.uint8))).sum())
+        shift = int((a ^ b).sum()) / max(boundary, 1)
+        if shift > cell_px / 2:
+            problems.append(f"plane {i}: mask boundary moved {shift:.1f} px on average (> {cell_px / 2:.1f})")
+        box = float(box_iou(ref.boxes[i:i + 1], got.boxes[j:j + 1])[0, 0])
+        if box < min_box_iou:
+            problems.append(f"plane {i}: box IoU {box:.2f} < {min_box_iou}")
+    return problems
+
+
+def test_int8_quantisation_is_smaller_and_keeps_the_planes(bundled_int8, tmp_path):
+    fp32, int8, f_model, q_model = bundled_int8
     assert int8.stat().st_size < fp32.stat().st_size / 2.5  # int8 weights
-    assert not list(tmp_path.glob(".*"))  # no temporary files left
+    assert not list(int8.parent.glob(".*"))  # no temporary files left
     cfg, _, _ = read_onnx_metadata(int8)  # the config survives quantisation
-    assert cfg == torch_model.cfg
-    props = {p.key: p.value for p in onnx.load(str(int8), load_external_data=False).metadata_props}
+    assert cfg == f_model.cfg
+    proto = onnx.load(str(int8))
+    props = {p.key: p.value for p in proto.metadata_props}
     assert "static QDQ" in props["planesegnet.quantization"]
-    q_model = OnnxPlaneSegNet.from_file(int8)
-    x, _ = torch_model.preprocess([scene(120, 160, 30)])  # not a calibration image
-    q, f = q_model.forward(x), f_model.forward(x)
-    for name in ("box_deltas", "class_logits", "coefficients", "prototypes"):
-        a, b = getattr(q, name).flatten(), getattr(f, name).flatten()
-        corr = float(torch.corrcoef(torch.stack([a, b]))[0, 1])
-        assert corr > 0.9, (name, corr)
-    assert len(q_model.predict(scene(75, 130, 30), score_threshold=0.0)) > 0
+    # Same arithmetic on every x86 CPU: without VNNI (AVX2 laptops) onnxruntime's u8 x s8 kernels add pairs of
+    # products in int16 with saturation; weights within [-64, 64] keep 2 * 255 * 64 = 32640 under 32767, so no
+    # pair can saturate and an AVX2 CPU computes the integers a VNNI CPU does (quantize_int8's reduce_range).
+    weights = [numpy_helper.to_array(t) for t in proto.graph.initializer if t.data_type == onnx.TensorProto.INT8]
+    assert weights and max(int(np.abs(w.astype(np.int32)).max()) for w in weights) <= 64
+
+    threshold = f_model.cfg.post.score_threshold
+    for name in ("cape_tunnel", "synth_4"):  # not calibration images; one real, one synthetic
+        rgb = sample(name)
+        ref, got = f_model.predict(rgb), q_model.predict(rgb)
+        assert len(ref) >= 3  # something to compare: the trained model finds several planes here
+        cell_px = f_model.network.proto_stride / f_model.preprocess([rgb])[1][0].scale_x
+        problems = int8_disagreements(ref, got, threshold=threshold, cell_px=cell_px)
+        assert not problems, (name, problems)
+
+    # the comparison can fail: the same file with one layer's weight scales 1.5x off (the first depthwise conv,
+    # whose error every later layer sees) is caught
+    init = {t.name: t for t in proto.graph.initializer}
+    node = next(n for n in proto.graph.node if n.op_type == "DequantizeLinear" and n.input[0] in init
+                and init[n.input[0]].data_type == onnx.TensorProto.INT8)
+    scale = init[node.input[1]]
+    scale.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(scale) * np.float32(1.5), scale.name))
+    broken = tmp_path / "broken.onnx"
+    onnx.save(proto, str(broken))
+    b_model = OnnxPlaneSegNet.from_file(broken)
+    found = []
+    for name in ("cape_tunnel", "synth_4"):
+        rgb = sample(name)
+        cell_px = f_model.network.proto_stride / f_model.preprocess([rgb])[1][0].scale_x
+        found += int8_disagreements(f_model.predict(rgb), b_model.predict(rgb), threshold=threshold, cell_px=cell_px)
+    assert found
     with pytest.raises(PlaneSegError, match="calibration"):
         quantize_int8(fp32, tmp_path / "none.onnx", [])

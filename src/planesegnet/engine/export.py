@@ -197,13 +197,20 @@ def read_onnx_metadata(model_or_path) -> tuple[ModelConfig, float, dict]:
 # ---------------------------------------------------------------------------------------------- int8
 
 
-def quantize_int8(fp32_path, out_path, calibration: Sequence[np.ndarray], *, per_channel: bool = True) -> Path:
+def quantize_int8(fp32_path, out_path, calibration: Sequence[np.ndarray], *, per_channel: bool = True,
+                  reduce_range: bool = True) -> Path:
     """Static int8 quantisation (QDQ, per-channel weights, uint8 activations) with onnxruntime's tools.
 
     calibration: normalised network inputs, each (1, 3, H, W) float32 (``PlaneSegNet.preprocess`` output), from
     images like those the model will see; a few dozen suffice. The metadata_props are kept, with
     ``planesegnet.quantization`` added. On CPUs with VNNI (AVX-512 VNNI / AVX-VNNI) this is ~2.5x faster than fp32
     for the lite network; on AVX2-only CPUs int8 brings no speed-up.
+
+    reduce_range (default): weights in [-64, 64] (7 bits) instead of [-127, 127], so that the int8 file computes
+    the same on every x86 CPU. Without VNNI (AVX2, AVX-512 before Cascade Lake) onnxruntime's u8·s8 kernels sum
+    pairs of products into int16 with saturation (vpmaddubsw): 2·255·127 = 64,770 overflows 32,767, and how often
+    depends on the data, so a file calibrated on a VNNI machine silently loses accuracy on an AVX2 laptop;
+    2·255·64 = 32,640 cannot overflow. VNNI (vpdpbusd) accumulates exactly either way.
     """
     import onnx
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
@@ -230,13 +237,15 @@ def quantize_int8(fp32_path, out_path, calibration: Sequence[np.ndarray], *, per
             # shape inference + constant folding first, as onnxruntime recommends before quantize_static
             quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
             quantize_static(str(pre), str(tmp), _Reader(), quant_format=QuantFormat.QDQ, per_channel=per_channel,
-                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8)
+                            activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                            reduce_range=reduce_range)
         finally:
             if pre.exists():
                 pre.unlink()
         quantized = onnx.load(str(tmp))
         props["planesegnet.quantization"] = json.dumps({"method": "static QDQ", "weights": "int8 per-channel"
                                                         if per_channel else "int8", "activations": "uint8",
+                                                        "weight_range": "7 bit" if reduce_range else "8 bit",
                                                         "calibration_images": len(calibration)})
         del quantized.metadata_props[:]
         onnx.helper.set_model_props(quantized, props)
