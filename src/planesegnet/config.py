@@ -122,6 +122,9 @@ class LossConfig:
     pos_iou: float = 0.5
     neg_iou: float = 0.4
     negpos_ratio: int = 3
+    # an anchor (not a positive) whose box lies at least this much (intersection over its own area) inside an
+    # ignore region (iscrowd annotations) is neither positive nor negative
+    ignore_ioa: float = 0.5
     # positives per image whose masks are assembled for L_mask (a random subset beyond it, as YOLACT)
     masks_to_train: int = 100
 

@@ -135,3 +135,28 @@ def test_gaussian_noise_level():
     flat = np.full((200, 200, 3), 128.0, np.float32)
     stds = [float((gaussian_noise(flat, np.random.default_rng(s), max_std=8.0) - 128).std()) for s in range(10)]
     assert max(stds) <= 8.2 and max(stds) > 1.0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_ignore_mask_is_transformed_as_the_plane_masks(seed):
+    # an ignore region equal to plane 2's mask must come out equal to plane 2's warped mask, whatever the
+    # expand / crop / mirror drawn (both go through the same warp)
+    from dataclasses import replace
+
+    src = scene()
+    src = replace(src, ignore=src.masks[2].copy())
+    out = augment_sample(src, np.random.default_rng(seed), cfg=GEOMETRY_ONLY, input_size=(96, 128),
+                         min_instance_area_px=1)
+    plain = augment_sample(replace(src, ignore=None), np.random.default_rng(seed), cfg=GEOMETRY_ONLY,
+                           input_size=(96, 128), min_instance_area_px=1)
+    assert plain.ignore is None and np.array_equal(plain.masks, out.masks)  # the ignore mask draws no randomness
+    assert out.ignore.shape == (96, 128) and out.ignore.dtype == bool
+    # plane 2 is the only blue one: find it among the kept planes by its colour at the warped mask
+    blue = [k for k in range(len(out)) if out.masks[k].any() and
+            np.abs(out.image[out.masks[k]].astype(int).mean(0) - COLOURS[2]).max() < 30]
+    if blue:
+        assert np.array_equal(out.ignore, out.masks[blue[0]])
+    else:  # cropped away (no pixel left): then so is the ignore region
+        assert not out.ignore.any()
+    lb = letterbox_sample(src, input_size=(96, 128))
+    assert np.array_equal(lb.ignore, lb.masks[2])

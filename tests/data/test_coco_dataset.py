@@ -89,16 +89,17 @@ def test_bad_annotations_skip_with_count_or_raise(folder, mode):
         a.append(dict(a[2], id=99, segmentation=encode(np.ones((20, 20), bool))))  # mask of another size
         a.append(dict(a[2], id=100, segmentation={"counts": 5}))        # malformed
         a.append(dict(a[2], id=101, bbox=[float("nan"), 0, 3, 3]))      # non-finite box
-        a.append(dict(a[2], id=102, iscrowd=1))                          # crowd: left out, counted
+        a.append(dict(a[2], id=102, iscrowd=1))                          # crowd: an ignore region, not a plane
     _edit(folder, damage)
     if mode == "raise":
         with pytest.raises(InputError, match=r"annotations\[0\].*rgb/0.png.*empty"):
             PlaneDataset.from_path(folder, on_error="raise")
         return
     ds = PlaneDataset.from_path(folder)
-    assert ds.report.skipped == {"empty masks": 1, "degenerate boxes": 2, "malformed segmentations": 2,
-                                 "crowd annotations": 1}
+    assert ds.report.skipped == {"empty masks": 1, "degenerate boxes": 2, "malformed segmentations": 2}
     assert ds.report.annotations_kept == 2 and len(ds.load(0)) == 0 and len(ds.load(1)) == 2
+    assert ds.report.ignore_regions == 1 and "1 ignore regions" in ds.report.summary()
+    assert ds.load(0).ignore is None and (ds.load(1).ignore == _rect(30, 40, 2, 20, 3, 30)).all()
     assert "skipped" in ds.report.summary() and "empty" in ds.report.summary()
 
 
@@ -172,3 +173,26 @@ def test_depth_is_loaded_and_mapped_with_the_image(folder):
     item = ds[0]
     assert item.depth.shape == (30, 40)
     assert set(np.unique(item.depth.numpy()).tolist()) == {1.5, 3.0}
+
+
+def test_crowd_annotations_become_one_ignore_mask_through_dataset_and_collate(folder):
+    def add_crowds(data):
+        a = data["annotations"]
+        a.append({"id": 200, "image_id": 12, "category_id": 1, "iscrowd": 1,
+                  "segmentation": encode(_rect(30, 40, 0, 10, 0, 10))})            # RLE
+        a.append({"id": 201, "image_id": 12, "category_id": 1, "iscrowd": 1,
+                  "segmentation": [[30, 20, 40, 20, 40, 30, 30, 30]]})              # polygon
+        a.append({"id": 202, "image_id": 11, "category_id": 1, "iscrowd": 1,
+                  "segmentation": encode(np.zeros((30, 40), bool))})                # empty: dropped, counted
+    _edit(folder, add_crowds)
+    ds = PlaneDataset.from_path(folder, input_size=(30, 40))
+    assert ds.report.ignore_regions == 2 and ds.report.skipped == {"empty ignore regions": 1}
+    raw = ds.load(2)
+    assert len(raw) == 0 and raw.ignore.sum() == 100 + 100 and raw.ignore[:10, :10].all() and raw.ignore[20:, 30:].all()
+    assert ds.load(1).ignore is None
+    batch = collate([ds[0], ds[2]])  # input size = image size: the letterbox is the identity
+    assert batch.targets[0].ignore is None
+    assert torch.equal(batch.targets[1].ignore, torch.from_numpy(raw.ignore))
+    moved = batch.targets[1].to("cpu")
+    assert moved.ignore is not None and torch.equal(moved.ignore, batch.targets[1].ignore)
+    assert batch.targets[0].to("cpu").ignore is None

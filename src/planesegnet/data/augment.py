@@ -44,7 +44,8 @@ class PlaneSample:
     image (H, W, 3) uint8 RGB; masks (N, H, W) bool; boxes (N, 4) float32 xyxy pixels (tight boxes of the masks,
     x2/y2 exclusive); labels (N,) int64 in 1..C; planes (N, 4) float32 [nx, ny, nz, d] camera frame (NaN rows where
     unknown); depth (H, W) float32 metres (0 = missing) or None; content (x1, y1, x2, y2) int: the part of the
-    image holding picture content, the rest is padding (the whole image for a source sample).
+    image holding picture content, the rest is padding (the whole image for a source sample); ignore (H, W) bool:
+    where the losses neither reward nor punish anything (iscrowd regions), or None where there is none.
     """
     image: np.ndarray
     masks: np.ndarray
@@ -55,6 +56,7 @@ class PlaneSample:
     content: tuple = ()
     image_id: int = -1
     file_name: str = ""
+    ignore: Optional[np.ndarray] = None
 
     def __post_init__(self):
         if not self.content:
@@ -237,8 +239,9 @@ def warp_image(image: np.ndarray, geometry: Geometry, *, fill=(0, 0, 0)) -> np.n
 
 def warp_sample(sample: PlaneSample, geometry: Geometry, *, fill=(0, 0, 0), min_instance_area_px: int = 1,
                 image: Optional[np.ndarray] = None) -> PlaneSample:
-    """Apply ``geometry`` to everything in ``sample``; planes left with fewer than ``min_instance_area_px`` mask
-    pixels are dropped, boxes are the tight boxes of the warped masks, a mirror negates the normals' x.
+    """Apply ``geometry`` to everything in ``sample`` (the ignore mask is warped as the plane masks are); planes
+    left with fewer than ``min_instance_area_px`` mask pixels are dropped, boxes are the tight boxes of the warped
+    masks, a mirror negates the normals' x.
     ``image``: an already warped image to use instead (the letterbox of inference)."""
     h, w = sample.image.shape[:2]
     out_image = warp_image(sample.image, geometry, fill=fill) if image is None else image
@@ -255,9 +258,10 @@ def warp_sample(sample: PlaneSample, geometry: Geometry, *, fill=(0, 0, 0), min_
         planes[:, 0] = -planes[:, 0]
     keep = masks.sum(axis=(1, 2)) >= max(1, min_instance_area_px)
     masks = masks[keep]
+    ignore = None if sample.ignore is None else warp_masks(sample.ignore[None], geometry)[0]
     return PlaneSample(image=out_image, masks=masks, boxes=tight_boxes(masks), labels=sample.labels[keep],
                        planes=planes[keep], depth=depth, content=geometry.content_box(h, w),
-                       image_id=sample.image_id, file_name=sample.file_name)
+                       image_id=sample.image_id, file_name=sample.file_name, ignore=ignore)
 
 
 # ---------------------------------------------------------------------------------------------- photometric

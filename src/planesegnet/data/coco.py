@@ -12,6 +12,11 @@ missing image is dropped with its annotations, and with ``on_error="skip"`` an i
 comes back as a ``SkippedItem`` naming the file, which the collate function leaves out of the batch (the batch is
 smaller; the trainer counts and reports it). With ``on_error="raise"`` each of these is an ``InputError`` naming
 the file and the problem. A malformed annotation *file* (not JSON, no images list, duplicate ids...) always raises.
+
+Annotations with ``iscrowd: 1`` are *ignore regions*, not planes: their union is carried as one (H, W) ignore mask
+through augmentation and collation, and the losses neither reward nor punish anything inside it
+(``planesegnet.losses``: anchors mostly inside are neither positive nor negative, its pixels leave the mask and
+semantic losses). Only their segmentation is read (no box is needed); an empty one is dropped and counted.
 """
 from __future__ import annotations
 
@@ -46,6 +51,7 @@ class DataReport:
     images_kept: int = 0
     annotations: int = 0
     annotations_kept: int = 0
+    ignore_regions: int = 0  # iscrowd annotations kept as ignore regions
     skipped: Counter = field(default_factory=Counter)
     examples: list = field(default_factory=list)
 
@@ -57,6 +63,8 @@ class DataReport:
     def summary(self) -> str:
         line = (f"{self.source}: {self.images_kept}/{self.images} images, "
                 f"{self.annotations_kept}/{self.annotations} planes")
+        if self.ignore_regions:
+            line += f", {self.ignore_regions} ignore regions (iscrowd)"
         if self.skipped:
             line += "; skipped: " + ", ".join(f"{n} {reason}" for reason, n in sorted(self.skipped.items()))
             line += "".join(f"\n  e.g. {m}" for m in self.examples)
@@ -75,12 +83,14 @@ class ImageRecord:
     labels: np.ndarray  # (N,) int64
     planes: np.ndarray  # (N, 4) float32, NaN rows where the file has no `plane`
     depth_file: str = ""  # the image entry's `depth_file` (planeseg synth writes it), relative to images_dir
+    ignore_slice: tuple = (0, 0)  # (start, stop): this image's ignore regions (iscrowd) in the RLE store
 
 
 @dataclass(frozen=True)
 class TrainItem:
     """One network-input sample. image (3, H, W) float32 normalised (padding exactly 0); boxes (N, 4) float32
-    xyxy input pixels; labels (N,) int64; masks (N, H, W) bool; planes (N, 4) float32; depth (H, W) or None."""
+    xyxy input pixels; labels (N,) int64; masks (N, H, W) bool; planes (N, 4) float32; depth (H, W) or None;
+    ignore (H, W) bool, the union of the image's ignore regions, or None where it has none."""
     image: torch.Tensor
     boxes: torch.Tensor
     labels: torch.Tensor
@@ -89,6 +99,7 @@ class TrainItem:
     depth: Optional[torch.Tensor]
     image_id: int
     file_name: str
+    ignore: Optional[torch.Tensor] = None
 
 
 @dataclass(frozen=True)
@@ -206,6 +217,7 @@ class PlaneDataset(torch.utils.data.Dataset):
         self.report.images = len(images)
         self.report.annotations = len(annotations)
         per_image: dict[int, list] = {i: [] for i in images}
+        ignore_per_image: dict[int, list] = {i: [] for i in images}
         for k, ann in enumerate(annotations):
             where = f"{src}: annotations[{k}]"
             if not isinstance(ann, dict) or ann.get("image_id") not in images:
@@ -218,9 +230,6 @@ class PlaneDataset(torch.utils.data.Dataset):
             if ann.get("category_id", PLANE_CATEGORY_ID) != PLANE_CATEGORY_ID:
                 self.report.skipped["annotations of other categories"] += 1
                 continue
-            if ann.get("iscrowd", 0):
-                self.report.skipped["crowd annotations"] += 1
-                continue
             try:
                 rle = _parse_segmentation(ann.get("segmentation"), img["height"], img["width"])
             except (ValueError, TypeError, UnicodeEncodeError) as e:
@@ -231,6 +240,12 @@ class PlaneDataset(torch.utils.data.Dataset):
                 mask_box = [float(v) for v in mask_utils.toBbox(rle)]
             except Exception as e:  # pycocotools raises bare exceptions on corrupt counts
                 self._bad("malformed segmentations", f"{where}: unreadable RLE counts ({e})")
+                continue
+            if ann.get("iscrowd", 0):
+                if area > 0:
+                    ignore_per_image[img["id"]].append(rle)
+                else:
+                    self.report.skipped["empty ignore regions"] += 1
                 continue
             if area <= 0:
                 self._bad("empty masks", f"{where}: the mask is empty")
@@ -257,20 +272,24 @@ class PlaneDataset(torch.utils.data.Dataset):
         for image_id, img in images.items():
             path = self.images_dir / img["file_name"]
             anns = per_image[image_id]
+            ignores = ignore_per_image[image_id]
             if check_files and not path.is_file():
                 self._bad("missing images", f"{path}: image file missing (image id {image_id} of {src})")
-                if anns:
-                    self.report.skipped["annotations of missing images"] += len(anns)
+                if anns or ignores:
+                    self.report.skipped["annotations of missing images"] += len(anns) + len(ignores)
                 continue
             planes = np.array([p if p is not None else [np.nan] * 4 for _, p in anns], np.float32).reshape(-1, 4)
             depth_file = img.get("depth_file") if isinstance(img.get("depth_file"), str) else ""
             start = len(counts)
             counts.extend(r["counts"] for r, _ in anns)
+            counts.extend(r["counts"] for r in ignores)
             records.append(ImageRecord(image_id=int(image_id), file_name=img["file_name"], path=path,
                                        width=int(img["width"]), height=int(img["height"]),
-                                       rle_slice=(start, len(counts)), labels=np.ones(len(anns), np.int64),
-                                       planes=planes, depth_file=depth_file))
+                                       rle_slice=(start, start + len(anns)), labels=np.ones(len(anns), np.int64),
+                                       planes=planes, depth_file=depth_file,
+                                       ignore_slice=(start + len(anns), len(counts))))
             self.report.annotations_kept += len(anns)
+            self.report.ignore_regions += len(ignores)
         self.report.images_kept = len(records)
         if not records:
             raise InputError(f"{src}: no usable image ({self.report.summary()})")
@@ -287,10 +306,11 @@ class PlaneDataset(torch.utils.data.Dataset):
         self._rle_bytes = np.frombuffer(b"".join(counts), dtype=np.uint8) if counts else np.zeros(0, np.uint8)
         return records
 
-    def rles(self, index: int) -> list[dict]:
-        """The compressed RLEs (pycocotools dicts) of image ``index``'s planes, in file order."""
+    def rles(self, index: int, *, ignore: bool = False) -> list[dict]:
+        """The compressed RLEs (pycocotools dicts) of image ``index``'s planes (``ignore``: its ignore regions),
+        in file order."""
         rec = self.records[index]
-        start, stop = rec.rle_slice
+        start, stop = rec.ignore_slice if ignore else rec.rle_slice
         off = self._rle_offsets
         return [{"size": [rec.height, rec.width], "counts": self._rle_bytes[off[k]:off[k + 1]].tobytes()}
                 for k in range(start, stop)]
@@ -315,6 +335,12 @@ class PlaneDataset(torch.utils.data.Dataset):
             masks = np.ascontiguousarray(masks.transpose(2, 0, 1)).astype(bool)
         else:
             masks = np.zeros((0, rec.height, rec.width), bool)
+        ignore_rles = self.rles(index, ignore=True)
+        ignore = None
+        if ignore_rles:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                ignore = mask_utils.decode(mask_utils.merge(ignore_rles, intersect=False)).astype(bool)  # (H, W)
         depth = None
         if self.depth_dir is not None:
             depth_path = (self.images_dir / rec.depth_file if rec.depth_file
@@ -324,7 +350,8 @@ class PlaneDataset(torch.utils.data.Dataset):
                 raise InputError(f"{depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but the image is "
                                  f"{rec.width}x{rec.height}")
         return PlaneSample(image=image, masks=masks, boxes=tight_boxes(masks), labels=rec.labels.copy(),
-                           planes=rec.planes.copy(), depth=depth, image_id=rec.image_id, file_name=rec.file_name)
+                           planes=rec.planes.copy(), depth=depth, image_id=rec.image_id, file_name=rec.file_name,
+                           ignore=ignore)
 
     def rng_for(self, epoch: int, index: int, draw: Optional[int] = None) -> np.random.Generator:
         """The augmentation randomness of one sample: a pure function of (seed, epoch, index), and of ``draw``
@@ -366,7 +393,9 @@ class PlaneDataset(torch.utils.data.Dataset):
                          masks=torch.from_numpy(np.ascontiguousarray(sample.masks)),
                          planes=torch.from_numpy(sample.planes.astype(np.float32)),
                          depth=None if sample.depth is None else torch.from_numpy(sample.depth),
-                         image_id=sample.image_id, file_name=sample.file_name)
+                         image_id=sample.image_id, file_name=sample.file_name,
+                         ignore=None if sample.ignore is None else torch.from_numpy(np.ascontiguousarray(
+                             sample.ignore)))
 
 
 def write_plane_annotations(path: Union[str, Path], images: Sequence[dict], masks: Sequence[np.ndarray], *,

@@ -14,22 +14,27 @@ class Targets:
     """Ground truth of one image at network-input resolution. G = number of planes, H × W = input size.
 
     boxes (G, 4) float32 xyxy input pixels (tight boxes of the masks); labels (G,) int64 in 1..C;
-    masks (G, H, W) bool; planes (G, 4) float32 [nx, ny, nz, d] (NaN rows where unknown).
+    masks (G, H, W) bool; planes (G, 4) float32 [nx, ny, nz, d] (NaN rows where unknown); ignore (H, W) bool, the
+    image's ignore regions (iscrowd), or None where it has none.
     """
     boxes: torch.Tensor
     labels: torch.Tensor
     masks: torch.Tensor
     planes: torch.Tensor
+    ignore: Optional[torch.Tensor] = None
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
 
+    def _map(self, fn) -> "Targets":
+        return Targets(*(None if t is None else fn(t) for t in (self.boxes, self.labels, self.masks, self.planes,
+                                                                 self.ignore)))
+
     def to(self, device, non_blocking: bool = False) -> "Targets":
-        return Targets(*(t.to(device, non_blocking=non_blocking) for t in (self.boxes, self.labels, self.masks,
-                                                                              self.planes)))
+        return self._map(lambda t: t.to(device, non_blocking=non_blocking))
 
     def pin_memory(self) -> "Targets":
-        return Targets(*(t.pin_memory() for t in (self.boxes, self.labels, self.masks, self.planes)))
+        return self._map(lambda t: t.pin_memory())
 
 
 @dataclass
@@ -65,5 +70,5 @@ def collate(items: Sequence[Union[TrainItem, SkippedItem]], *, input_size: Optio
         h, w = input_size if input_size is not None else (0, 0)
         images = torch.zeros((0, 3, h, w))
     return Batch(images=images.contiguous(memory_format=torch.channels_last),
-                 targets=[Targets(it.boxes, it.labels, it.masks, it.planes) for it in kept],
+                 targets=[Targets(it.boxes, it.labels, it.masks, it.planes, it.ignore) for it in kept],
                  image_ids=[it.image_id for it in kept], skipped=skipped)

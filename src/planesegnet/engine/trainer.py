@@ -560,7 +560,8 @@ class Trainer:
         h, w = batch.images.shape[-2:]
         anchors = net.anchors(h, w, device=self.device)
         matched = match_batch([t.boxes for t in batch.targets], anchors, pos_iou=tc.loss.pos_iou,
-                              neg_iou=tc.loss.neg_iou)
+                              neg_iou=tc.loss.neg_iou, ignore_masks=[t.ignore for t in batch.targets],
+                              ignore_ioa=tc.loss.ignore_ioa)
         # one small all-reduce before the forward: N_pos over all processes, images, empty batches, stop requests
         flags = torch.tensor([float((matched >= 0).sum()), float(len(batch)), float(len(batch) == 0),
                               float(self._stop_requested)], dtype=torch.float64, device=self.device)

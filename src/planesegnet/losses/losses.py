@@ -10,6 +10,12 @@ Targets per image follow the mask coordinate convention of ``planesegnet.ops.mas
 the input pixels [j·s, (j+1)·s) × [i·s, (i+1)·s), so a ground-truth mask at input resolution becomes a *soft*
 target at prototype resolution: the fraction of each s × s cell it covers (``downsample_masks``). Soft targets
 keep the exact area and boundary information that thresholding would throw away; BCE accepts them as they are.
+
+Ignore regions (``Targets.ignore``, (H, W) bool: iscrowd annotations) take no part in any loss: their anchors are
+IGNORE (``matching.ignore_anchors``, done by the caller's ``match_batch``), and their pixels leave the mask and
+semantic losses. At a coarser grid a cell is weighted by the fraction of it outside the region, and its soft
+target is the plane's share of that outside part (``ignore_weighted_targets``); cells without ignored pixels have
+weight exactly 1 and their usual target, so an image without ignore regions gives exactly the losses it gave.
 """
 from __future__ import annotations
 
@@ -66,6 +72,19 @@ def downsample_masks(masks: torch.Tensor, *, stride: int, out_size: tuple[int, i
     return x.reshape(n, out_h, stride, out_w, stride).mean(dim=(2, 4))
 
 
+def ignore_weighted_targets(masks: torch.Tensor, ignore: torch.Tensor, *, stride: int, out_size: tuple[int, int]
+                            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Soft targets and pixel weights at a coarser grid with the ignored input pixels left out.
+
+    masks (N, H, W) bool, ignore (H, W) bool -> targets (N, h, w) = coverage of (mask and not ignored) / weight
+    (0 where the weight is 0), weights (h, w) = 1 - coverage of ignore, both float32 in [0, 1].
+    """
+    weights = 1.0 - downsample_masks(ignore[None], stride=stride, out_size=out_size)[0]
+    kept = downsample_masks(masks.bool() & ~ignore.bool(), stride=stride, out_size=out_size)
+    targets = torch.where(weights > 0, kept / weights.clamp(min=1e-12), torch.zeros_like(kept)).clamp(0.0, 1.0)
+    return targets, weights
+
+
 # ---------------------------------------------------------------------------------------------- single terms
 def confidence_loss(class_logits: torch.Tensor, target_classes: torch.Tensor, *, negpos_ratio: int = 3
                     ) -> torch.Tensor:
@@ -101,37 +120,48 @@ def box_loss(pred_deltas: torch.Tensor, target_deltas: torch.Tensor) -> torch.Te
 
 
 def mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks: torch.Tensor,
-              boxes: torch.Tensor) -> torch.Tensor:
+              boxes: torch.Tensor, pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Per-pixel BCE of the assembled masks σ(P Cᵀ), cropped to the ground-truth box, per instance.
 
     prototypes (Hp, Wp, k), coefficients (P, k), target_masks (P, Hp, Wp) in [0, 1], boxes (P, 4) xyxy of the
     ground truths in *prototype* pixels (input pixels / stride). Returns (P,): the BCE summed over the prototype
     pixels whose centre is inside the box, divided by their number (the box area), so large and small planes
-    weigh the same. A box containing no prototype pixel centre gives 0.
+    weigh the same. A box containing no prototype pixel centre gives 0. pixel_weights (Hp, Wp) in [0, 1]: each
+    pixel's BCE is scaled by it (0 inside an ignore region); the normaliser stays the box area.
     """
     logits = assemble_mask_logits(prototypes.float(), coefficients.float())  # (P, Hp, Wp)
     bce = F.binary_cross_entropy_with_logits(logits, target_masks.float(), reduction="none")
     inside = crop_masks(torch.ones_like(bce), boxes.float())
-    return (bce * inside).sum(dim=(1, 2)) / inside.sum(dim=(1, 2)).clamp(min=1.0)
+    weighted = bce * inside if pixel_weights is None else bce * inside * pixel_weights.float()
+    return weighted.sum(dim=(1, 2)) / inside.sum(dim=(1, 2)).clamp(min=1.0)
 
 
-def semantic_loss(logits: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+def semantic_loss(logits: torch.Tensor, targets: torch.Tensor, pixel_weights: Optional[torch.Tensor] = None
+                  ) -> torch.Tensor:
     """YOLACT's auxiliary semantic segmentation loss: per image, BCE summed over classes, averaged over pixels;
-    summed over the batch. logits, targets (B, C, h, w) -> scalar."""
+    summed over the batch. logits, targets (B, C, h, w) -> scalar. pixel_weights (B, 1, h, w) in [0, 1] scale each
+    pixel's BCE (0 inside an ignore region); the average stays over all h·w pixels."""
     b, c, h, w = logits.shape
-    bce = F.binary_cross_entropy_with_logits(logits.float(), targets.float(), reduction="sum")
+    if pixel_weights is None:
+        bce = F.binary_cross_entropy_with_logits(logits.float(), targets.float(), reduction="sum")
+    else:
+        bce = (F.binary_cross_entropy_with_logits(logits.float(), targets.float(), reduction="none")
+               * pixel_weights.float()).sum()
     return bce / float(h * w)
 
 
 def semantic_targets(masks: torch.Tensor, labels: torch.Tensor, *, num_classes: int, out_size: tuple[int, int],
-                     stride: int = SEMANTIC_STRIDE) -> torch.Tensor:
-    """(G, H, W) masks, (G,) labels 1..C -> (C, h, w): soft coverage of the union of each class's masks."""
+                     stride: int = SEMANTIC_STRIDE, ignore: Optional[torch.Tensor] = None):
+    """(G, H, W) masks, (G,) labels 1..C -> (C, h, w): soft coverage of the union of each class's masks.
+    With an ignore mask (H, W) bool: -> (targets (C, h, w), weights (h, w)), see ``ignore_weighted_targets``."""
     height, width = masks.shape[1:]
     union = torch.zeros((num_classes, height, width), dtype=torch.bool, device=masks.device)
     for c in range(num_classes):
         chosen = labels == c + 1
         if bool(chosen.any()):
             union[c] = masks[chosen].bool().any(dim=0)
+    if ignore is not None:
+        return ignore_weighted_targets(union, ignore, stride=stride, out_size=out_size)
     return downsample_masks(union, stride=stride, out_size=out_size)
 
 
@@ -144,7 +174,9 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
 
     out: NetworkOutput (box_deltas (B, A, 4), class_logits (B, A, C+1), coefficients (B, A, k),
     prototypes (B, Hp, Wp, k), semantic_logits (B, C, h, w) or None); targets: B per-image ground truths;
-    matched_idxs: (B, A) from ``match_batch``; anchors: (A, 4) cx, cy, w, h input pixels.
+    matched_idxs: (B, A) from ``match_batch`` (with the targets' ignore masks, so that anchors in ignore regions
+    are IGNORE); anchors: (A, 4) cx, cy, w, h input pixels. A target's ``ignore`` (H, W) bool (optional attribute)
+    takes its pixels out of "mask" and "semantic".
 
     - "conf", "box", "mask" are divided by N_pos = ``num_positives`` (default: the positives of this batch;
       pass the mean over processes under DDP so that every process normalises alike), at least 1.
@@ -186,15 +218,39 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
             pick = torch.randperm(n_i, generator=generator, device="cpu")[:masks_to_train].to(device)
             pos_idx = pos_idx[pick]
         gt_idx = matched_idxs[i, pos_idx]
-        gt_masks = downsample_masks(t.masks.to(device), stride=proto_stride, out_size=(hp, wp))  # (G, Hp, Wp)
+        ignore, pixel_weights = _ignore_mask(t, device), None
+        if ignore is None:
+            gt_masks = downsample_masks(t.masks.to(device), stride=proto_stride, out_size=(hp, wp))  # (G, Hp, Wp)
+        else:
+            gt_masks, pixel_weights = ignore_weighted_targets(t.masks.to(device), ignore, stride=proto_stride,
+                                                              out_size=(hp, wp))
         boxes = t.boxes.to(device, torch.float32)[gt_idx] / proto_stride
-        per_instance = mask_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes)
+        per_instance = mask_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes,
+                                 pixel_weights)
         mask_sum = mask_sum + per_instance.sum() * (n_i / pos_idx.numel())
     losses["mask"] = mask_sum / normalizer
 
     if out.semantic_logits is not None:
         num_classes, h, w = out.semantic_logits.shape[1:]
-        sem_targets = torch.stack([semantic_targets(t.masks.to(device), t.labels.to(device), num_classes=num_classes,
-                                                    out_size=(h, w)) for t in targets])
-        losses["semantic"] = semantic_loss(out.semantic_logits, sem_targets) / max(b, 1)
+        ignores = [_ignore_mask(t, device) for t in targets]
+        sem_targets, sem_weights = [], None
+        if any(m is not None for m in ignores):
+            sem_weights = torch.ones((b, 1, h, w), dtype=torch.float32, device=device)
+        for i, (t, ignore) in enumerate(zip(targets, ignores)):
+            kw = dict(num_classes=num_classes, out_size=(h, w))
+            if ignore is None:
+                sem_targets.append(semantic_targets(t.masks.to(device), t.labels.to(device), **kw))
+            else:
+                target, sem_weights[i, 0] = semantic_targets(t.masks.to(device), t.labels.to(device), ignore=ignore,
+                                                             **kw)
+                sem_targets.append(target)
+        losses["semantic"] = semantic_loss(out.semantic_logits, torch.stack(sem_targets), sem_weights) / max(b, 1)
     return losses
+
+
+def _ignore_mask(targets: TargetsLike, device) -> Optional[torch.Tensor]:
+    """The target's ignore mask (H, W) bool on ``device``, or None when it has none (or an empty one)."""
+    ignore = getattr(targets, "ignore", None)
+    if ignore is None or not bool(ignore.any()):
+        return None
+    return ignore.to(device).bool()

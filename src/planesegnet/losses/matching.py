@@ -5,11 +5,16 @@
                     = BACKGROUND  anchor a is background (IoU < neg_iou with every ground truth)
                     = IGNORE      anchor a is in between and takes part in no loss
 
+Ignore regions (``iscrowd`` annotations, an (H, W) mask per image): an anchor that is not a positive and whose box
+lies mostly inside the region (``ignore_fraction`` >= ``ignore_ioa``, the intersection over the *anchor's* area)
+becomes IGNORE, so hard-negative mining cannot pick it. A positive stays a positive (a real plane wins over an
+ignore region, as with Detectron's crowd boxes).
+
 No out-parameters, no global state: the result is returned, the inputs are left untouched.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Optional, Sequence
 
 import torch
 
@@ -62,16 +67,53 @@ def match_anchors(iou: torch.Tensor, *, pos_iou: float = 0.5, neg_iou: float = 0
     return matched
 
 
-def match_batch(gt_boxes: Sequence[torch.Tensor], anchors: torch.Tensor, *, pos_iou: float = 0.5,
-                neg_iou: float = 0.4) -> torch.Tensor:
-    """match_anchors for each image of a batch.
+def ignore_fraction(boxes: torch.Tensor, ignore: torch.Tensor) -> torch.Tensor:
+    """Fraction of each box's pixels that lie in the ignore mask (intersection over the box's own area).
 
-    gt_boxes: B tensors (G_b, 4) xyxy in input pixels; anchors: (A, 4) cx, cy, w, h in input pixels.
-    Returns matched_idxs (B, A) int64 (indices into each image's own ground truths, or BACKGROUND / IGNORE).
+    boxes (A, 4) xyxy input pixels; ignore (H, W) bool. A pixel belongs to a box when its centre does (pixel j
+    covers [j, j+1): j in [ceil(x1 - 0.5), ceil(x2 - 0.5))); pixels of a box beyond the image count in its area,
+    not as ignored. Returns (A,) float32 in [0, 1] (0 for a box that holds no pixel centre). One integral image,
+    four look-ups per box.
+    """
+    h, w = ignore.shape
+    integral = torch.zeros((h + 1, w + 1), dtype=torch.int64, device=ignore.device)
+    integral[1:, 1:] = ignore.to(torch.int64).cumsum(0).cumsum(1)
+    lo = torch.ceil(boxes[:, :2].float() - 0.5)  # (A, 2) first pixel column, row
+    hi = torch.ceil(boxes[:, 2:].float() - 0.5)  # (A, 2) one past the last
+    area = (hi - lo).clamp(min=0).prod(dim=1)  # (A,)
+    size = torch.tensor([w, h], device=boxes.device, dtype=lo.dtype)
+    lo = torch.minimum(lo.clamp(min=0), size).long()
+    hi = torch.minimum(hi.clamp(min=0), size).long()
+    x1, y1, x2, y2 = lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]
+    inside = integral[y2, x2] - integral[y1, x2] - integral[y2, x1] + integral[y1, x1]
+    return inside.float() / area.clamp(min=1.0)
+
+
+def ignore_anchors(matched_idxs: torch.Tensor, anchors_xyxy: torch.Tensor, ignore: Optional[torch.Tensor], *,
+                   ignore_ioa: float = 0.5) -> torch.Tensor:
+    """matched_idxs (A,) with every non-positive anchor whose box lies at least ``ignore_ioa`` in the ignore mask
+    (H, W) bool set to IGNORE; unchanged (the same tensor) when ``ignore`` is None or empty."""
+    if ignore is None or not bool(ignore.any()):
+        return matched_idxs
+    inside = ignore_fraction(anchors_xyxy, ignore.to(anchors_xyxy.device)) >= ignore_ioa
+    return torch.where(inside & (matched_idxs < 0), torch.full_like(matched_idxs, IGNORE), matched_idxs)
+
+
+def match_batch(gt_boxes: Sequence[torch.Tensor], anchors: torch.Tensor, *, pos_iou: float = 0.5,
+                neg_iou: float = 0.4, ignore_masks: Optional[Sequence[Optional[torch.Tensor]]] = None,
+                ignore_ioa: float = 0.5) -> torch.Tensor:
+    """match_anchors for each image of a batch, then ``ignore_anchors`` with each image's ignore mask.
+
+    gt_boxes: B tensors (G_b, 4) xyxy in input pixels; anchors: (A, 4) cx, cy, w, h in input pixels;
+    ignore_masks: B (H, W) bool masks or None (no ignore region). Returns matched_idxs (B, A) int64 (indices into
+    each image's own ground truths, or BACKGROUND / IGNORE).
     """
     anchors_xyxy = cxcywh_to_xyxy(anchors)
     rows = [match_anchors(box_iou(boxes.to(anchors_xyxy), anchors_xyxy), pos_iou=pos_iou, neg_iou=neg_iou)
             for boxes in gt_boxes]
+    if ignore_masks is not None:
+        rows = [ignore_anchors(row, anchors_xyxy, ignore, ignore_ioa=ignore_ioa)
+                for row, ignore in zip(rows, ignore_masks)]
     if not rows:
         return torch.zeros((0, anchors.shape[0]), dtype=torch.long, device=anchors.device)
     return torch.stack(rows)
