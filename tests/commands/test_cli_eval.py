@@ -140,13 +140,16 @@ def test_bad_results_files_end_in_one_clear_line(data, capsys, case, message):
 def test_mismatched_files_and_missing_inputs_are_clear_errors(data, capsys):
     results = _write(data / "results.json", [])
     (data / "empty").mkdir()
+    elsewhere = data / "empty" / "copy.json"
+    elsewhere.write_bytes((data / "annotations.json").read_bytes())
     cases = [
         (["--annotations", data / "nope.json", "--results", results], "nope.json: no such file"),
         (["--annotations", data / "annotations.json", "--results", results, "--depth", data / "empty"],
          "2 depth file(s) are missing"),
         (["--annotations", data / "annotations.json", "--results", results, "--depth", data / "rgb"],
          "depth must be a single-channel 16-bit image"),
-        (["--annotations", data / "annotations.json"], "--images DIR is needed"),
+        # the default image root is the annotation file's folder; a copy elsewhere does not find the images
+        (["--annotations", elsewhere], "relative to the folder of"),
         (["--annotations", data / "annotations.json", "--images", data / "missing"], "not a folder"),
         (["--annotations", data / "annotations.json", "--results", results, "--limit", "0"], "--limit must be"),
         (["--annotations", data / "annotations.json", "--results", results, "--seg-score-threshold", "nan"],
@@ -186,8 +189,8 @@ def test_model_path_with_a_test_double(data, capsys, monkeypatch):
 
     model = _OracleModel()
     monkeypatch.setattr(eval_command, "_load_model", lambda path, device, runtime: model)
-    code, out, err = _eval(["--annotations", data / "annotations.json", "--images", data, "--out", data / "m",
-                            "--json"], capsys)
+    # no --images: file_name entries are relative to the annotation file's folder by default
+    code, out, err = _eval(["--annotations", data / "annotations.json", "--out", data / "m", "--json"], capsys)
     assert code == 0, err
     report = json.loads(out)
     assert model.calls == [0.0, 0.0]

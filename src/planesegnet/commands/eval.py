@@ -13,11 +13,15 @@ from ..utils.io import read_json, write_json_atomic
 HELP = "score plane predictions: AP^box_50, AP^mask_50, COCO AP, VOI/RI/SC (two pixel conventions), FPS"
 
 EXAMPLES = """\
-  # the bundled model on a labelled RGB-D folder (annotations.json from `planeseg label`)
-  planeseg eval --annotations tum/annotations.json --images tum --depth tum/depth --out eval-tum
+  # the bundled model on what `planeseg label --rgbd tum --out tum-labels` wrote (file_name entries are
+  # relative to the annotation file's folder, the default image root)
+  planeseg eval --annotations tum-labels/annotations.json --depth tum/depth --out eval-tum
+
+  # annotations whose file_name entries are relative to some other folder
+  planeseg eval --annotations nyu/val.json --images /data/nyu/images
 
   # your own model file; print the report as one JSON object
-  planeseg eval --model runs/lite/model.safetensors --annotations A.json --images DIR --json
+  planeseg eval --model runs/lite/model.safetensors --annotations A.json --json
 
   # score another method's COCO results file the same way (no model, no images needed)
   planeseg eval --results planercnn_results.json --annotations A.json --depth DIR/depth --out eval-planercnn
@@ -45,7 +49,8 @@ def add_arguments(parser) -> None:
     source.add_argument("--results", metavar="R.json", default=None,
                         help="score a COCO results file instead of running a model")
     parser.add_argument("--images", metavar="DIR", default=None,
-                        help="folder the annotation file's file_name entries are relative to (needed with a model)")
+                        help="folder the annotation file's file_name entries are relative to "
+                             "(default: the folder of the annotation file, as planeseg label / synth write them)")
     parser.add_argument("--depth", metavar="DIR", default=None,
                         help="ground-truth depth <stem>.png (uint16) for the valid-depth pixel convention")
     parser.add_argument("--depth-scale", type=float, default=None, metavar="S",
@@ -150,12 +155,16 @@ def run(args) -> int:
                                   depth_scale=depth_scale or 1000.0)
         meta["results"] = str(args.results)
     else:
-        if args.images is None:
-            raise InputError("--images DIR is needed to run a model (or score a results file with --results)")
-        images_dir = Path(args.images)
+        # file_name is relative to the image root: --images, else the annotation file's folder (DESIGN.md),
+        # which is what `planeseg label` and `planeseg synth` write, so their output needs no --images
+        images_dir = Path(args.images) if args.images is not None else Path(args.annotations).resolve().parent
         if not images_dir.is_dir():
             raise InputError(f"--images {images_dir}: not a folder")
-        check_files_exist([images_dir / gt.image(i).file_name for i in image_ids], what="image")
+        try:
+            check_files_exist([images_dir / gt.image(i).file_name for i in image_ids], what="image")
+        except InputError as e:
+            root = "--images" if args.images is not None else f"the folder of {args.annotations}"
+            raise InputError(f"{e} (file_name is relative to {root}; --images DIR sets another image root)") from None
         model = _load_model(args.model, device=args.device, runtime=args.runtime)
         threshold = (_model_score_threshold(model) if args.seg_score_threshold is None
                      else args.seg_score_threshold)
