@@ -1,0 +1,105 @@
+"""The back end: a GTSAM factor graph solved incrementally by iSAM2.
+
+Variables: ``X(k)`` the Pose3 of keyframe k (camera-to-world, T_world_camera), ``L(j)`` the OrientedPlane3 of map
+plane j in the world. Factors: a prior on the first keyframe (and on the first keyframe after a tracking loss,
+loose, so the graph stays connected without pretending to know the gap), odometry ``BetweenFactorPose3`` with a
+robust Huber model, and plane observations ``OrientedPlane3Factor`` (plane in the keyframe's camera frame).
+
+Planes use GTSAM's convention, the same as ours: n·X + d = 0, and a world plane seen from pose T = (R, t) is
+(Rᵀn, d + n·t) in the camera frame. The Python ``OrientedPlane3Factor`` takes only a Gaussian noise model (a
+``Robust`` one raises TypeError in gtsam 4.3), so plane outliers are kept out by association gating
+(slam/association.py) instead of an M-estimator.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import gtsam
+from gtsam.symbol_shorthand import L, X
+
+
+@dataclass
+class BackendParams:
+    prior_sigmas: tuple = (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3)   # rad ×3, m ×3 (GTSAM's Pose3 tangent order)
+    loose_prior_sigmas: tuple = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)   # the link across a tracking gap
+    huber_k: float = 1.345  # in σ units: Huber's 95 %-efficiency constant
+    relinearize_threshold: float = 0.01
+
+
+def pose3(T: np.ndarray) -> gtsam.Pose3:
+    return gtsam.Pose3(np.asarray(T, np.float64))
+
+
+def plane3(plane: np.ndarray) -> gtsam.OrientedPlane3:
+    p = np.asarray(plane, np.float64)
+    return gtsam.OrientedPlane3(gtsam.Unit3(p[:3]), float(p[3]))
+
+
+class GraphBackend:
+    """Incremental pose/plane graph. Add keyframes, planes and observations, then ``update()``.
+
+    Odometry noise is a (6, 6) covariance or sigmas (σ_rot ×3 rad, σ_trans ×3 m); plane sigmas are (σ ×2 rad on the normal's tangent
+    plane, σ_d m)."""
+
+    def __init__(self, params: BackendParams | None = None):
+        self.params = params or BackendParams()
+        p = gtsam.ISAM2Params()
+        p.setRelinearizeThreshold(self.params.relinearize_threshold)
+        self.isam = gtsam.ISAM2(p)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.values = gtsam.Values()
+        self.estimate = gtsam.Values()
+        self.n_poses = 0
+        self.n_planes = 0
+        self.n_plane_factors = 0
+
+    # ------------------------------------------------------------------ building
+    def add_keyframe(self, k: int, initial_pose: np.ndarray, *, prior: str | None = None) -> None:
+        """A new Pose3 X(k) with initial value ``initial_pose`` (4×4); ``prior`` "fixed" (the first keyframe,
+        the gauge) or "loose" (re-initialised after a tracking loss), or None."""
+        self.values.insert(X(k), pose3(initial_pose))
+        self.n_poses += 1
+        if prior is not None:
+            sig = self.params.prior_sigmas if prior == "fixed" else self.params.loose_prior_sigmas
+            self.graph.add(gtsam.PriorFactorPose3(X(k), pose3(initial_pose),
+                                                  gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sig, float))))
+
+    def add_odometry(self, k_from: int, k_to: int, T_from_to: np.ndarray, covariance) -> None:
+        """Relative pose T_from_to = T_world_from⁻¹ · T_world_to, measured by tracking, with its (6, 6)
+        covariance of (ω, τ) (GTSAM's tangent order, right perturbation), or (6,) sigmas."""
+        c = np.asarray(covariance, float)
+        base = gtsam.noiseModel.Gaussian.Covariance(c) if c.ndim == 2 else gtsam.noiseModel.Diagonal.Sigmas(c)
+        noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(self.params.huber_k), base)
+        self.graph.add(gtsam.BetweenFactorPose3(X(k_from), X(k_to), pose3(T_from_to), noise))
+
+    def add_plane(self, j: int, plane_world: np.ndarray) -> None:
+        """A new OrientedPlane3 L(j) with initial value [nx, ny, nz, d] (world)."""
+        self.values.insert(L(j), plane3(plane_world))
+        self.n_planes += 1
+
+    def add_plane_observation(self, k: int, j: int, plane_camera: np.ndarray, sigmas) -> None:
+        """Plane j observed from keyframe k as [nx, ny, nz, d] in the camera frame, oriented like the landmark."""
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float))
+        self.graph.add(gtsam.OrientedPlane3Factor(np.asarray(plane_camera, np.float64), noise, X(k), L(j)))
+        self.n_plane_factors += 1
+
+    # ------------------------------------------------------------------ solving
+    def update(self) -> None:
+        """Hand the new factors and variables to iSAM2 and refresh the estimate."""
+        self.isam.update(self.graph, self.values)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.values = gtsam.Values()
+        self.estimate = self.isam.calculateEstimate()
+
+    def pose(self, k: int) -> np.ndarray:
+        """(4, 4) current estimate of keyframe k (the initial value until the next update)."""
+        if self.estimate.exists(X(k)):
+            return self.estimate.atPose3(X(k)).matrix()
+        return self.values.atPose3(X(k)).matrix()
+
+    def plane(self, j: int) -> np.ndarray:
+        """(4,) current estimate [nx, ny, nz, d] of map plane j (world)."""
+        v = self.estimate if self.estimate.exists(L(j)) else self.values
+        return np.asarray(v.atOrientedPlane3(L(j)).planeCoefficients(), np.float64)

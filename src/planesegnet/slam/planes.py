@@ -1,0 +1,159 @@
+"""Plane observations of one frame: masks, camera-frame planes and an uncertainty from each plane's inliers.
+
+Three sources behind one call, ``source(frame) -> list[PlaneObservation]``:
+``none`` (points-only SLAM), ``labeller`` (NDT-RANSAC on the depth, ``planesegnet.labelling.label_frame``) and
+``network`` (PlaneSegNet masks, planes fitted to the depth inside each mask with ``fit_mask_planes``, as
+``planeseg predict --depth`` does).
+
+Uncertainty: with the robust RMS residual σ_r of a plane's inliers (n of them) and their in-plane spread s (RMS
+distance from the centroid c), the normal is known to about σ_n = σ_r / (s·√n) and the offset d, which is the
+plane's distance at the camera centre, to σ_d = √(σ_r²/n + (|c|·σ_n)²). Depth noise is correlated between
+neighbouring pixels and real depth has a smooth bias, so n counts at most ``max_independent`` pixels and both
+sigmas have floors.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import cv2
+import numpy as np
+
+from .geometry import backproject_pixels
+
+
+@dataclass
+class PlaneParams:
+    min_area_fraction: float = 0.01       # smaller masks are not used
+    max_independent: int = 400            # effective number of independent depth samples per plane
+    normal_sigma_floor_rad: float = 0.01
+    offset_sigma_floor_m: float = 0.005
+    offset_sigma_per_m: float = 0.005     # floor grows with distance (depth bias grows with range)
+    sample_points: int = 3000             # depth pixels per plane used for the fit statistics and the map
+    labeller_width: int = 320             # the labeller runs on depth subsampled to at most this width
+
+
+@dataclass
+class PlaneObservation:
+    """plane (4,) [nx, ny, nz, d] camera frame, d ≥ 0; sigmas (3,) (σ_n, σ_n, σ_d); mask (H, W) bool;
+    points (M, 3) camera-frame inlier samples, colours (M, 3) uint8; area_px."""
+
+    plane: np.ndarray
+    sigmas: np.ndarray
+    mask: np.ndarray
+    points: np.ndarray
+    colours: np.ndarray
+    area_px: int
+
+
+def observations_from_masks(masks: np.ndarray, planes: np.ndarray, depth: np.ndarray, K, rgb: Optional[np.ndarray],
+                            params: PlaneParams, rng: np.random.Generator) -> list[PlaneObservation]:
+    """Masks (N, H, W) bool with planes (N, 4) (NaN rows skipped) -> observations with their uncertainty."""
+    h, w = depth.shape
+    out = []
+    min_px = params.min_area_fraction * h * w
+    for mask, plane in zip(masks, planes):
+        if not np.all(np.isfinite(plane)):
+            continue
+        sel = mask & (depth > 0)
+        ys, xs = np.nonzero(sel)
+        if len(ys) < max(min_px, 30):
+            continue
+        if len(ys) > params.sample_points:
+            pick = rng.choice(len(ys), params.sample_points, replace=False)
+            ys, xs = ys[pick], xs[pick]
+        pts = backproject_pixels(xs.astype(np.float64), ys.astype(np.float64), depth[ys, xs].astype(np.float64), K)
+        r = pts @ plane[:3] + plane[3]
+        sigma_r = 1.4826 * float(np.median(np.abs(r))) + 1e-4
+        inl = np.abs(r) < 3 * sigma_r
+        if inl.sum() < 30:
+            continue
+        pts_in = pts[inl]
+        c = pts_in.mean(0)
+        spread = float(np.sqrt(np.mean(np.sum((pts_in - c) ** 2, 1)))) + 1e-3
+        n_eff = min(int(inl.sum() * mask.sum() / max(len(ys), 1)), params.max_independent)
+        sigma_n = max(sigma_r / (spread * np.sqrt(n_eff)), params.normal_sigma_floor_rad)
+        dist = float(np.linalg.norm(c))
+        sigma_d = max(np.sqrt(sigma_r ** 2 / n_eff + (dist * sigma_n) ** 2),
+                      params.offset_sigma_floor_m + params.offset_sigma_per_m * dist)
+        colours = rgb[ys[inl], xs[inl]] if rgb is not None else np.full((len(pts_in), 3), 128, np.uint8)
+        out.append(PlaneObservation(np.asarray(plane, np.float64), np.array([sigma_n, sigma_n, sigma_d]), mask,
+                                    pts_in, colours, int(mask.sum())))
+    return out
+
+
+class NoPlanes:
+    name = "none"
+
+    def __call__(self, frame) -> list[PlaneObservation]:
+        return []
+
+
+class LabellerPlanes:
+    """NDT-RANSAC planes of the depth (subsampled to ``labeller_width``), masks brought back to full size."""
+
+    name = "labeller"
+
+    def __init__(self, params: PlaneParams | None = None):
+        self.params = params or PlaneParams()
+        self.rng = np.random.default_rng(0)
+
+    def __call__(self, frame) -> list[PlaneObservation]:
+        from ..labelling import label_frame
+
+        depth, K = frame.depth, frame.intrinsics
+        h, w = depth.shape
+        s = max(1, int(np.ceil(w / self.params.labeller_width)))
+        small_depth = depth[::s, ::s]
+        small_rgb = frame.rgb[::s, ::s] if frame.rgb is not None else None
+        hs, ws = small_depth.shape
+        small_K = type(K)(K.fx / s, K.fy / s, K.cx / s, K.cy / s, ws, hs)
+        found = label_frame(small_rgb, np.ascontiguousarray(small_depth), small_K, name=frame.name,
+                            rng=self.rng)
+        if len(found) == 0:
+            return []
+        masks = found.masks.numpy()
+        if s > 1:
+            masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+                              for m in masks])
+        return observations_from_masks(masks, found.planes.numpy().astype(np.float64), depth, K, frame.rgb,
+                                       self.params, self.rng)
+
+
+class NetworkPlanes:
+    """PlaneSegNet masks (the bundled model or ``model``) with planes fitted to the depth inside each mask."""
+
+    name = "network"
+
+    def __init__(self, model=None, params: PlaneParams | None = None):
+        from ..api import PlaneSegNet
+
+        self.model = model if isinstance(model, PlaneSegNet) else PlaneSegNet.from_pretrained(model)
+        self.params = params or PlaneParams()
+        self.rng = np.random.default_rng(0)
+
+    def __call__(self, frame) -> list[PlaneObservation]:
+        from ..labelling import fit_mask_planes
+
+        if frame.rgb is None:
+            return []
+        pred = self.model.predict(frame.rgb)
+        if len(pred) == 0:
+            return []
+        masks = pred.masks.numpy().astype(bool)
+        planes = fit_mask_planes(masks, frame.depth, frame.intrinsics).astype(np.float64)
+        return observations_from_masks(masks, planes, frame.depth, frame.intrinsics, frame.rgb, self.params,
+                                       self.rng)
+
+
+def plane_source(kind: str, model=None, params: PlaneParams | None = None):
+    """'none' | 'labeller' | 'network' -> a callable frame -> list[PlaneObservation]."""
+    from ..errors import InputError
+
+    if kind == "none":
+        return NoPlanes()
+    if kind == "labeller":
+        return LabellerPlanes(params)
+    if kind == "network":
+        return NetworkPlanes(model, params)
+    raise InputError(f"--planes must be network, labeller or none, got {kind!r}")
