@@ -9,7 +9,7 @@ import sys
 
 from .errors import PlaneSegError
 
-COMMANDS = ["demo", "predict", "label", "train", "eval", "stats", "bench", "synth", "export"]
+COMMANDS = ["demo", "predict", "label", "train", "eval", "stats", "bench", "synth", "export", "slam"]
 
 
 def build_parser() -> argparse.ArgumentParser:
