@@ -58,7 +58,7 @@ def make_lively(model: PlaneSegNet, rgb: np.ndarray) -> PlaneSegNet:
         for conv in targets:  # leaf layers: rescaling one does not change what the others see
             conv.bias.zero_()
             hooks.append(conv.register_forward_hook(lambda m, i, o: seen[m].append(o.detach())))
-        model.forward(x)
+        net(x)  # the unfused network: model.forward runs a fused copy, in which these convs are not run
         for hook in hooks:
             hook.remove()
         for conv, target in targets.items():
@@ -237,8 +237,9 @@ def test_bench_reports_the_same_keys_for_onnx(lite, monkeypatch):
     torch_model, onnx_model = lite
     result = benchmark.run_benchmark(onnx_model, width=160, height=120, repeats=2, warmup=1, detections=10,
                                      image=scene(120, 160, 10))
-    for key in ("fps", "ms", "gflop", "matmul_gflops", "limit_fraction"):
+    for key in ("fps", "ms", "gflop", "matmul_gflops", "limit_fraction", "cpu", "isa"):
         assert key in result
+    assert result["isa"] == result["isa_cpu"]  # onnxruntime's kernels ignore the ISA caps: the CPU's own ISA runs
     assert result["runtime"] == "onnx" and result["threads"] == torch.get_num_threads()
     assert {"preprocess", "network", "suppression", "assembly", "total"} <= set(result["ms"])
     # one graph: its backbone / fpn / heads cannot be timed apart

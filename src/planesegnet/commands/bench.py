@@ -4,8 +4,12 @@ EXAMPLES = """\
   planeseg bench --model planesegnet_r101 --size 640x480 model.backbone.dcn_stages=[]
   planeseg bench --model planesegnet_lite --size 320x240 --image 640x480 --json
   planeseg bench --model my_model.safetensors --threads 2 --repeats 20
+  ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2 ATEN_CPU_CAPABILITY=avx2 planeseg bench --image 640x480
+      # torch's kernels as an AVX2 laptop runs them, on an AVX-512 machine (onnxruntime has no such cap)
 The model runs at --size (the config's input size is overridden); 'limit_fraction' = (GFLOP / measured matmul
-GFLOP/s) / end-to-end time, i.e. 1.0 means the run is as fast as the arithmetic allows."""
+GFLOP/s) / end-to-end time, i.e. 1.0 means the run is as fast as the arithmetic allows. 'cpu' and 'isa' (the
+vector ISA the kernels ran with: AVX-512, AVX2 or other, after any cap in 'isa_caps') say which machine a number
+belongs to: compare timings only between runs with the same two."""
 
 
 def add_arguments(p):
@@ -42,6 +46,10 @@ def run(args) -> int:
         return 0
     print(f"{result['model']} at {result['size']} ({'trained' if result['trained'] else 'untrained'}), "
           f"{result['threads']} threads, {result['machine']}")
+    caps = " ".join(f"{k}={v}" for k, v in result["isa_caps"].items())
+    print(f"CPU: {result['cpu']}, vector ISA {result['isa_cpu']}{' with VNNI' if result['vnni'] else ''}; "
+          f"kernels ran {result['isa']}" + (f" ({caps})" if caps else "")
+          + " -- compare timings only with the same CPU and ISA")
     print(f"{'stage':<18} {'median ms':>10} {'p10':>8} {'p90':>8}")
     for k, v in result["spread"].items():
         print(f"{k:<18} {v['median']:>10.2f} {v['p10']:>8.2f} {v['p90']:>8.2f}")

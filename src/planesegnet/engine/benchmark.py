@@ -11,6 +11,8 @@ from typing import Callable
 import numpy as np
 import torch
 
+from ..utils.cpu import cpu_info, isa_caps, kernel_isa
+
 
 def _timeit(fn: Callable, *, repeats: int, warmup: int) -> list[float]:
     for _ in range(warmup):
@@ -128,6 +130,7 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
 
     # an exported graph carries the torch network's count (the same arithmetic)
     gflop = float(net.gflop) if runtime != "torch" and hasattr(net, "gflop") else count_gflop(net, x)
+    cpu = cpu_info()
     rate = matmul_gflops()
     conv_rate = conv_gflops()
     limit_ms = gflop / rate * 1000.0
@@ -153,5 +156,12 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
         "detections_in_total": len(det),
         "threads": int(getattr(net, "threads", 0) or torch.get_num_threads()),
         "machine": f"{platform.machine()} {os.cpu_count()} CPUs, {platform.processor() or platform.system()}",
+        # which CPU, and the vector ISA its kernels ran with (lowered by ONEDNN_MAX_CPU_ISA etc., in isa_caps):
+        # timings compare only between runs with the same cpu and isa
+        "cpu": cpu.model,
+        "isa": kernel_isa(cpu, runtime=runtime),
+        "isa_cpu": cpu.isa,
+        "vnni": cpu.vnni,
+        "isa_caps": isa_caps(),
         "torch": torch.__version__,
     }
