@@ -16,6 +16,8 @@ EXAMPLES = """\
   planeseg label --rgbd area_1/data --out s2d3ds/area_1 --format 2d3ds --shard 3/16 --resume
       machine 3 of 16 (0-based); each writes OUT/frames/ and its annotations.shard-3-of-16.json; rerun
       'planeseg label --rgbd ... --out ... --resume' (no --shard) afterwards to assemble annotations.json
+  planeseg label --rgbd 7scenes/redkitchen/seq-01 --out redkitchen --format 7scenes
+      depth re-projected into the colour camera (7-Scenes' depth is not registered to its colour)
   planeseg label --rgbd scans/scene0000_00 --out sc0 --format scannet --param pixel_distance_sigma=3
   planeseg label --rgbd recordings/room1 --out labels/room1_depth --param colour_split=false
       depth only: without the colour stage that separates skirting, pictures and trims by their colour
@@ -26,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rgbd", required=True, metavar="DIR", help="RGB-D dataset folder (or a .mat / .npz file)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--format", default="auto",
-                   choices=["auto", "generic", "tum", "nyu", "scannet", "2d3ds", "planenet"],
+                   choices=["auto", "generic", "tum", "nyu", "scannet", "2d3ds", "planenet", "7scenes"],
                    help="dataset layout (default: detect)")
     p.add_argument("--workers", type=int, default=1, metavar="N", help="processes to use (default 1)")
     p.add_argument("--shard", metavar="i/n", help="label only frames k with k %% n == i (0 <= i < n)")

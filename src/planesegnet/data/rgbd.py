@@ -5,15 +5,25 @@ opens instantly and can be sharded), ``reader[i]`` loads frame ``i``. ``reader.n
 file-system-safe stems, used for ``labels/<stem>.png``.
 
     reader = open_rgbd("recordings/rgbd_dataset_freiburg1_xyz")      # format detected
-    frame = reader[0]            # RGBDFrame(rgb (H,W,3) uint8, depth (H,W) float32 m, intrinsics, name, pose)
+    frame = reader[0]            # RGBDFrame(rgb (H,W,3) uint8, depth (H,W) float32 m, intrinsics, name,
+                                 #           pose (4,4) camera-to-world or None, timestamp float or None)
 
 Formats (``FORMATS``): ``generic`` (DESIGN.md: rgb/, depth/, intrinsics.json), ``tum`` (rgb.txt/depth.txt),
 ``nyu`` (the labelled ``.mat`` file, or raw PGM/PPM frames), ``scannet`` (SensReader export: color/, depth/,
 intrinsic/), ``2d3ds`` (Stanford 2D-3D-S rgb/, depth/, pose/), ``planenet`` (PlaneNet/PlaneAE ``.npz`` samples,
-with plane ground truth). The dataset-specific readers live in ``rgbd_<format>.py`` next to this file.
+with plane ground truth), ``7scenes`` (Microsoft 7-Scenes frame-NNNNNN.{color.png|jpg,depth.png,pose.txt}; depth
+re-projected into the colour camera). The dataset-specific readers live in ``rgbd_<format>.py`` next to this file.
 
-Conventions: depth in metres, 0 = missing (never NaN); camera axes OpenCV (x right, y down, z forward);
-``pose`` is the 4×4 camera-to-world transform T_world_camera (X_world = R X_cam + t), where a dataset has one.
+Conventions: depth in metres, 0 = missing (never NaN); camera axes OpenCV (x right, y down, z forward).
+
+Poses and time (what SLAM and sequence tools read; every reader fills them where its dataset has them):
+
+- ``frame.pose``: (4, 4) float64 camera-to-world T_world_camera (X_world = R X_cam + t), or None where the
+  dataset has no pose for that frame. TUM: the ``groundtruth.txt`` row nearest the colour frame's time within
+  20 ms; 7-Scenes: ``frame-NNNNNN.pose.txt``; ScanNet: ``pose/<i>.txt``; 2D-3D-S: ``pose/*.json``.
+- ``frame.timestamp``: float seconds where the dataset has a clock (TUM: the colour image's own timestamp),
+  else the frame number of the file name (7-Scenes ``frame-000042`` -> 42.0), or None.
+- Frames come in time order for sequences (TUM, 7-Scenes), so ``reader[i]`` and ``reader[i + 1]`` are neighbours.
 """
 from __future__ import annotations
 
@@ -369,16 +379,17 @@ def reproject_depth(depth: np.ndarray, src: Intrinsics, dst: Intrinsics, rotatio
 # ---------------------------------------------------------------------------------------------- registry
 def _registry() -> dict[str, Callable]:
     from .rgbd_2d3ds import Stanford2D3DSReader
+    from .rgbd_7scenes import SevenScenesReader
     from .rgbd_nyu import open_nyu
     from .rgbd_planenet import PlaneNetNpzReader
     from .rgbd_scannet import ScanNetReader
     from .rgbd_tum import TUMReader
 
     return {"generic": GenericReader, "tum": TUMReader, "nyu": open_nyu, "scannet": ScanNetReader,
-            "2d3ds": Stanford2D3DSReader, "planenet": PlaneNetNpzReader}
+            "2d3ds": Stanford2D3DSReader, "planenet": PlaneNetNpzReader, "7scenes": SevenScenesReader}
 
 
-FORMATS = ("generic", "tum", "nyu", "scannet", "2d3ds", "planenet")
+FORMATS = ("generic", "tum", "nyu", "scannet", "2d3ds", "planenet", "7scenes")
 
 
 def detect_format(root) -> str:
@@ -387,13 +398,15 @@ def detect_format(root) -> str:
     if not root.exists():
         raise InputError(f"{root}: no such file or folder")
     from .rgbd_2d3ds import Stanford2D3DSReader
+    from .rgbd_7scenes import SevenScenesReader
     from .rgbd_nyu import NYUMatReader, NYURawReader
     from .rgbd_planenet import PlaneNetNpzReader
     from .rgbd_scannet import ScanNetReader
     from .rgbd_tum import TUMReader
 
     # most specific first: generic last because ScanNet/2D-3D-S folders also have depth/ sub-folders
-    for name, cls in (("tum", TUMReader), ("scannet", ScanNetReader), ("2d3ds", Stanford2D3DSReader),
+    for name, cls in (("tum", TUMReader), ("7scenes", SevenScenesReader), ("scannet", ScanNetReader),
+                      ("2d3ds", Stanford2D3DSReader),
                       ("generic", GenericReader), ("nyu", NYUMatReader), ("planenet", PlaneNetNpzReader),
                       ("nyu", NYURawReader)):
         if cls.detect(root):

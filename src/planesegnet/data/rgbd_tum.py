@@ -5,7 +5,9 @@ Layout: ``rgb.txt`` and ``depth.txt`` ("timestamp path" per line, '#' comments),
 ``groundtruth.txt`` ("timestamp tx ty tz qx qy qz qw", camera-to-world).
 
 Depth and RGB frames are associated one-to-one by nearest timestamp within ``max_time_difference_s``
-(as TUM's associate.py does). Intrinsics: the per-camera calibration ``fr1``/``fr2``/``fr3`` given by
+(as TUM's associate.py does). A frame's ``timestamp`` is its colour image's (``depth_timestamps`` has the
+depth's); its ``pose`` is the ``groundtruth.txt`` row nearest that time if within ``max_pose_gap_s``
+(default 20 ms; the motion capture runs at 100 Hz), else None. Intrinsics: the per-camera calibration ``fr1``/``fr2``/``fr3`` given by
 ``camera=``, else an ``intrinsics.json`` in the folder, else the ``freiburgN`` / ``frN`` in the folder name.
 """
 from __future__ import annotations
@@ -76,6 +78,23 @@ def associate(t_a: np.ndarray, t_b: np.ndarray, max_difference: float) -> list[t
     return sorted(pairs)
 
 
+def nearest_within(t_query, t_ref, max_gap: float) -> list[tuple[int, int]]:
+    """For each query time, the index of the nearest reference time if it is within ``max_gap`` (seconds):
+    pairs (i, j), sorted by i. Many queries may share a reference (a 100 Hz trajectory against 30 Hz frames)."""
+    t_query = np.asarray(t_query, np.float64)
+    t_ref = np.asarray(t_ref, np.float64)
+    if len(t_query) == 0 or len(t_ref) == 0:
+        return []
+    order = np.argsort(t_ref, kind="stable")
+    s = t_ref[order]
+    pos = np.clip(np.searchsorted(s, t_query), 1, max(len(s) - 1, 1))
+    left = np.clip(pos - 1, 0, len(s) - 1)
+    right = np.clip(pos, 0, len(s) - 1)
+    pick = np.where(np.abs(s[left] - t_query) <= np.abs(s[right] - t_query), left, right)
+    gap = np.abs(s[pick] - t_query)
+    return [(int(i), int(order[pick[i]])) for i in np.nonzero(gap <= max_gap)[0]]
+
+
 def tum_camera_from_name(path: Path) -> Optional[str]:
     """'fr1' / 'fr2' / 'fr3' from a folder name like rgbd_dataset_freiburg1_xyz or fr2_desk, else None."""
     for part in reversed(Path(path).resolve().parts):
@@ -89,7 +108,8 @@ class TUMReader(RGBDReader):
     format = "tum"
 
     def __init__(self, root, *, camera: Optional[str] = None, intrinsics=None,
-                 max_time_difference_s: float = 0.02, depth_scale: float = TUM_DEPTH_SCALE):
+                 max_time_difference_s: float = 0.02, max_pose_gap_s: float = 0.02,
+                 depth_scale: float = TUM_DEPTH_SCALE):
         super().__init__(root)
         root = self.root
         if intrinsics is not None:
@@ -116,16 +136,22 @@ class TUMReader(RGBDReader):
         pairs.sort(key=lambda ij: depth_rows[ij[0]][0])  # frames in time order, whatever the list order
         self.depth_paths = [root / depth_rows[i][1][0] for i, _ in pairs]
         self.rgb_paths = [root / rgb_rows[j][1][0] for _, j in pairs]
-        self.timestamps = [depth_rows[i][0] for i, _ in pairs]
+        # a frame's time is its colour image's: the labels and the network see the colour image
+        self.timestamps = [rgb_rows[j][0] for _, j in pairs]
+        self.depth_timestamps = [depth_rows[i][0] for i, _ in pairs]
         self.names = [safe_stem(Path(depth_rows[i][1][0]).stem) for i, _ in pairs]
         if len(set(self.names)) != len(self.names):  # stems should be timestamps; fall back to indices
             self.names = [f"{k:06d}" for k in range(len(pairs))]
         self.poses: list[Optional[np.ndarray]] = [None] * len(pairs)
         gt = root / "groundtruth.txt"
         if gt.is_file():
-            rows = [r for r in read_tum_list(gt) if len(r[1]) >= 7]
-            matched = associate(self.timestamps, [t for t, _ in rows], max_time_difference_s)
-            for i, j in matched:
+            rows = read_tum_list(gt)
+            bad = [k for k, r in enumerate(rows) if len(r[1]) < 7]
+            if bad:
+                raise InputError(f"{gt}: ground-truth row {bad[0] + 1} has {len(rows[bad[0]][1]) + 1} fields, "
+                                 "expected 'timestamp tx ty tz qx qy qz qw'")
+            t_gt = np.array([t for t, _ in rows], np.float64)
+            for i, j in nearest_within(self.timestamps, t_gt, max_pose_gap_s):
                 self.poses[i] = quaternion_pose(*(float(x) for x in rows[j][1][:7]))
 
     @classmethod
