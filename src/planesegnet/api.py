@@ -31,6 +31,9 @@ class PlaneSegNet:
         planes = model.predict(rgb)                        # (H, W, 3) uint8 RGB -> Planes at (H, W)
     """
 
+    _fused = None      # inference copy of `network` (model/fuse.py), rebuilt when its weights change
+    _fused_key = None
+
     def __init__(self, network: PlaneSegModel, cfg: ModelConfig, *, device="cpu", trained: bool = True,
                  source: str = "", metadata: Optional[dict] = None):
         self.cfg = cfg
@@ -103,11 +106,33 @@ class PlaneSegNet:
         x = to_input_tensor(np.stack(boxed), lbs, self.cfg.input.mean, self.cfg.input.std)
         return x.to(self.device), lbs
 
+    @property
+    def inference_network(self) -> PlaneSegModel:
+        """What ``forward`` runs: a copy of ``network`` with BatchNorms folded and the head's prediction convs merged
+        (model/fuse.py; same outputs up to float rounding, ~40 % less backbone time in eager torch). ``network``
+        stays the canonical module (its state dict is what ``save`` writes); an in-place change of its weights
+        (tensor version counters) or a train() switch makes the next call rebuild the copy."""
+        from .model.fuse import fuse_for_inference
+
+        net = self.network
+        if not isinstance(net, torch.nn.Module) or net.training:
+            return net  # an onnxruntime graph, or a network being trained
+        # listing the tensors costs ~1 ms, reading their version counters ~0.1 ms: list them once per copy
+        if self._fused is not None and self._fused_key[0] is net and \
+                [t._version for t in self._fused_key[1]] == self._fused_key[2]:
+            return self._fused
+        tensors = [*net.parameters(), *net.buffers()]
+        fused = fuse_for_inference(net)
+        if self.device.type == "cpu":
+            fused = fused.to(memory_format=torch.channels_last)
+        self._fused, self._fused_key = fused, (net, tensors, [t._version for t in tensors])
+        return self._fused
+
     @torch.inference_mode()
     def forward(self, x: torch.Tensor) -> NetworkOutput:
         # denormal floats (e.g. a dark image through small random weights) are up to 20x slower on x86
         torch.set_flush_denormal(True)
-        return self.network(x)
+        return self.inference_network(x)
 
     def detect(self, out: NetworkOutput, index: int = 0, *, nms: Optional[str] = None) -> Detections:
         p = self.cfg.post

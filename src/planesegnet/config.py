@@ -53,6 +53,9 @@ class ProtoNetConfig:
     num_prototypes: int = 32
     # upsample P3 features 2x before the last convs (YOLACT: true -> prototypes at stride 4)
     upsample: bool = True
+    # width of the stride-4 3x3 conv after the upsampling; null = channels (YOLACT). Narrower: a 1x1 reduction
+    # at stride 8 first, so the upsampling and the stride-4 conv run narrow (lite: 48, a quarter of the FLOPs)
+    post_channels: Optional[int] = None
 
 
 @dataclass(frozen=True)

@@ -149,7 +149,9 @@ def export_onnx(model, path, *, size: Optional[tuple[int, int]] = None, opset: i
     cfg = export_config(model.cfg, size)
     meta = {"trained": bool(getattr(model, "trained", True)), "source": str(getattr(model, "source", "")),
             **(getattr(model, "metadata", None) or {}), **(metadata or {})}
-    proto, gflop = export_proto(model.network, cfg, opset=opset, metadata=_jsonable(meta))
+    # the fused copy (BatchNorms folded, one prediction conv): a smaller graph with the same arithmetic
+    proto, gflop = export_proto(getattr(model, "inference_network", model.network), cfg, opset=opset,
+                                metadata=_jsonable(meta))
     n = save_proto(proto, path)
     return ExportInfo(path=Path(path), size=(cfg.input.width, cfg.input.height), gflop=gflop, opset=opset,
                       num_anchors=int(model.network.anchors(cfg.input.height, cfg.input.width).shape[0]), bytes=n)

@@ -156,7 +156,7 @@ class OnnxPlaneSegNet(PlaneSegNet):
         size = (width, height), default the model's input size."""
         cfg = export_config(model.cfg, size)
         meta = {"trained": bool(model.trained), "source": str(model.source)}
-        proto, gflop = export_proto(model.network, cfg, metadata=meta)
+        proto, gflop = export_proto(model.inference_network, cfg, metadata=meta)
         graph = OnnxGraph(proto.SerializeToString(), cfg, geometry=model.network, gflop=gflop, threads=threads)
         return cls(graph, cfg, trained=model.trained, source=model.source, metadata=dict(model.metadata),
                    torch_network=model.network)

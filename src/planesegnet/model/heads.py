@@ -19,21 +19,32 @@ def conv_tower(in_channels: int, channels: int, num_convs: int) -> tuple[nn.Sequ
 class ProtoNet(nn.Module):
     """P3 -> k prototype masks (ReLU), at stride 8, or 4 with ``upsample`` (YOLACT: 3 convs, ×2, 1 conv, 1×1 to k).
 
+    ``post_channels``: width of the stride-4 3×3 conv after the upsampling (default ``channels``, as YOLACT). A
+    narrower one is preceded by a 1×1 reduction at stride 8 (``reduce``), so the upsampling and the stride-4 conv
+    both run at the narrow width: at 48 of 96 channels the stride-4 part costs a quarter of the FLOPs.
+
     forward: (B, C, H3, W3) -> (B, Hp, Wp, k)   (channels last: rows of P in M = σ(P Cᵀ))
     """
 
     def __init__(self, in_channels: int, *, channels: int = 256, num_convs: int = 3, num_prototypes: int = 32,
-                 upsample: bool = True):
+                 upsample: bool = True, post_channels: int | None = None):
         super().__init__()
         self.pre, c = conv_tower(in_channels, channels, num_convs)
         self.upsample = upsample
-        self.post = nn.Sequential(nn.Conv2d(c, channels, 3, padding=1), nn.ReLU(inplace=True)) if upsample else None
-        self.project = nn.Conv2d(channels if upsample else c, num_prototypes, 1)
+        post_channels = channels if post_channels is None else post_channels
+        self.reduce = None
+        if upsample and post_channels != c:
+            self.reduce = nn.Sequential(nn.Conv2d(c, post_channels, 1), nn.ReLU(inplace=True))
+        self.post = nn.Sequential(nn.Conv2d(post_channels, post_channels, 3, padding=1),
+                                  nn.ReLU(inplace=True)) if upsample else None
+        self.project = nn.Conv2d(post_channels if upsample else c, num_prototypes, 1)
         self.stride_factor = 2 if upsample else 1
 
     def forward(self, p3: torch.Tensor) -> torch.Tensor:
         x = self.pre(p3)
         if self.upsample:
+            if self.reduce is not None:
+                x = self.reduce(x)
             x = F.interpolate(x, size=(x.shape[-2] * 2, x.shape[-1] * 2), mode="bilinear", align_corners=False)
             x = self.post(x)
         x = F.relu(self.project(x))
@@ -56,6 +67,18 @@ class PredictionHead(nn.Module):
         self.box = nn.Conv2d(c, num_anchors * 4, 3, padding=1)
         self.cls = nn.Conv2d(c, num_anchors * (num_classes + 1), 3, padding=1)
         self.coef = nn.Conv2d(c, num_anchors * num_prototypes, 3, padding=1)
+        self.merged = None  # one conv for box + class + coefficients, made by merge_prediction_convs()
+
+    def merge_prediction_convs(self) -> None:
+        """Inference only: replace the box, class and coefficient convs by one conv with their output channels
+        concatenated (same window, same input: the same numbers in one op per level instead of three). The
+        three convs stay (the state dict is unchanged) but are no longer run; ``forward`` splits the output."""
+        convs = (self.box, self.cls, self.coef)
+        merged = nn.Conv2d(self.box.in_channels, sum(c.out_channels for c in convs), 3, padding=1)
+        with torch.no_grad():
+            merged.weight.copy_(torch.cat([c.weight for c in convs]))
+            merged.bias.copy_(torch.cat([c.bias for c in convs]))
+        self.merged = merged.to(device=self.box.weight.device, memory_format=torch.channels_last)
 
     @staticmethod
     def _flatten(x: torch.Tensor, per_anchor: int) -> torch.Tensor:
@@ -65,11 +88,17 @@ class PredictionHead(nn.Module):
 
     def forward(self, features: list[torch.Tensor]):
         boxes, classes, coefs = [], [], []
+        a = self.num_anchors
         for f in features:
             x = self.tower(f)
-            boxes.append(self._flatten(self.box(x), 4))
-            classes.append(self._flatten(self.cls(x), self.num_classes + 1))
-            coefs.append(self._flatten(self.coef(x), self.num_prototypes))
+            if self.merged is None:
+                box, cls, coef = self.box(x), self.cls(x), self.coef(x)
+            else:
+                # (B, A·(4 + C+1 + k), H, W) -> the three blocks of channels, in the order they were concatenated
+                box, cls, coef = self.merged(x).split([a * 4, a * (self.num_classes + 1), a * self.num_prototypes], 1)
+            boxes.append(self._flatten(box, 4))
+            classes.append(self._flatten(cls, self.num_classes + 1))
+            coefs.append(self._flatten(coef, self.num_prototypes))
         return torch.cat(boxes, 1), torch.cat(classes, 1), torch.tanh(torch.cat(coefs, 1))
 
 

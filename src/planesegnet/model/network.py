@@ -97,7 +97,8 @@ def build_model(cfg: ModelConfig) -> PlaneSegModel:
     num_anchors = h.scales_per_octave * len(h.aspect_ratios)
     fpn = FPN(tuple(backbone.out_channels), cfg.fpn.channels, rfa=cfg.fpn.rfa, rfa_ratios=cfg.fpn.rfa_ratios)
     protonet = ProtoNet(cfg.fpn.channels, channels=cfg.protonet.channels, num_convs=cfg.protonet.num_convs,
-                        num_prototypes=cfg.protonet.num_prototypes, upsample=cfg.protonet.upsample)
+                        num_prototypes=cfg.protonet.num_prototypes, upsample=cfg.protonet.upsample,
+                        post_channels=cfg.protonet.post_channels)
     head = PredictionHead(cfg.fpn.channels, channels=h.channels, num_convs=h.num_convs, num_anchors=num_anchors,
                           num_classes=cfg.num_classes, num_prototypes=cfg.protonet.num_prototypes)
     semantic = SemanticHead(cfg.fpn.channels, cfg.num_classes) if cfg.semantic_head else None
