@@ -74,7 +74,7 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
     from ..ops.nms import fast_feature_nms, fast_nms
     from ..ops.postprocess import Detections
 
-    net = model.network
+    net = getattr(model, "inference_network", model.network)  # torch: the fused copy that predict runs
     post = model.cfg.post
     if image is None:
         rng = np.random.default_rng(0)
