@@ -18,6 +18,9 @@ EXAMPLES = """\
       a validation set: a different seed never repeats frames of another seed
   planeseg label --rgbd synth-val --out synth-val-labelled
       label the synthetic depth with NDT-RANSAC and compare with synth-val/annotations.json
+  planeseg synth seq --sequence 60 --seed 0 --size 320x240
+      one scene along a smooth camera path, TUM layout (rgb.txt, depth.txt, groundtruth.txt) with global plane
+      ids in labels/ and world planes in planes.json, for `planeseg slam seq --out seq-slam`
 """
 
 
@@ -33,6 +36,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--min-plane-area", default=None, metavar="FRAC",
                         help="planes on less than this fraction of the image get no instance (default 0.0005; "
                              "0.01 matches the real plane datasets of the paper's Table I)")
+    parser.add_argument("--sequence", default=None, metavar="N",
+                        help="instead of independent frames: N frames of one scene along a smooth camera path, "
+                             "TUM layout with exact poses (groundtruth.txt) and frame-to-frame plane ids")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -50,6 +56,18 @@ def run(args) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
+    if args.sequence is not None:
+        n = parse_int("--sequence", args.sequence, 2)
+        if width < 32 or height < 24:
+            raise InputError(f"--size {width}x{height}: a sequence needs at least 32x24")
+        from ..synth.sequence import generate_sequence
+
+        start = time.perf_counter()
+        generate_sequence(out, count=n, seed=seed, width=width, height=height, focal_px=focal,
+                          progress=not args.quiet)
+        print(f"wrote a {n}-frame sequence {width}x{height} to {out}/ (rgb.txt, depth.txt, groundtruth.txt, rgb/, "
+              f"depth/, labels/, planes.json) in {time.perf_counter() - start:.1f} s")
+        return 0
     from ..synth import generate_dataset
 
     start = time.perf_counter()

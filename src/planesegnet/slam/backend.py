@@ -26,6 +26,7 @@ class BackendParams:
     loose_prior_sigmas: tuple = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)   # the link across a tracking gap
     huber_k: float = 1.345  # in σ units: Huber's 95 %-efficiency constant
     relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1  # relinearise (where needed) on every update
 
 
 def pose3(T: np.ndarray) -> gtsam.Pose3:
@@ -47,6 +48,7 @@ class GraphBackend:
         self.params = params or BackendParams()
         p = gtsam.ISAM2Params()
         p.setRelinearizeThreshold(self.params.relinearize_threshold)
+        p.relinearizeSkip = self.params.relinearize_skip
         self.isam = gtsam.ISAM2(p)
         self.graph = gtsam.NonlinearFactorGraph()
         self.values = gtsam.Values()

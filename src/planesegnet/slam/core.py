@@ -35,7 +35,7 @@ class SlamParams:
     keyframe_translation_m: float = 0.10
     keyframe_rotation_deg: float = 10.0
     keyframe_inlier_fraction: float = 0.5     # of the first frame's inliers against the keyframe
-    keyframe_new_plane_fraction: float = 0.03  # an unmatched plane this big (of the image) makes a keyframe
+    keyframe_new_plane_fraction: float = 0.10  # an unmatched plane this big (of the image) makes a keyframe
     odometry_sigmas: tuple = (0.003, 0.003, 0.003, 0.006, 0.006, 0.006)  # PnP only: rad ×3, m ×3 at 100 inliers
     odometry_sigma_floor: tuple = (2e-4, 2e-4, 2e-4, 3e-4, 3e-4, 3e-4)  # added to the ICP covariance
     extra_links: int = 2                     # a new keyframe is also tracked against this many older ones
