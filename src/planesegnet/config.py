@@ -4,6 +4,11 @@ A YAML file may name ``base: other.yaml`` (resolved next to it, then in the bund
 override the base's. Types and defaults live here, in one place.
 
     cfg = load_config("configs/planesegnet_r50.yaml", ["model.fpn.channels=128", "train.epochs=3"])
+    cfg = load_config("planesegnet_lite", ["train.data=[{annotations: data/synth, weight: 0.6}, "
+                                           "{annotations: labels/tum, weight: 0.4}]"])   # a mixture (DataSource)
+
+Values of key=value overrides are YAML (lists, mappings, numbers). A few fields parse themselves (``metadata=
+{"parse": fn}``): ``train.data`` is a path or a list of ``DataSource`` entries, checked entry by entry.
 """
 from __future__ import annotations
 
