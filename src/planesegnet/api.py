@@ -147,7 +147,8 @@ class PlaneSegNet:
                  score_threshold: Optional[float] = None) -> Planes:
         st = self.cfg.post.score_threshold if score_threshold is None else score_threshold
         return assemble(det, prototypes, lb, proto_stride=self.network.proto_stride,
-                        mask_threshold=self.cfg.post.mask_threshold, score_threshold=st)
+                        mask_threshold=self.cfg.post.mask_threshold, score_threshold=st,
+                        rescore=self.cfg.post.rescore)
 
     # ------------------------------------------------------------------ prediction
     def predict(self, rgb: np.ndarray, *, score_threshold: Optional[float] = None, nms: Optional[str] = None,

@@ -96,6 +96,9 @@ class PostprocessConfig:
     # detections below this score are not returned by predict (raw eval uses conf_threshold)
     score_threshold: float = 0.3
     mask_threshold: float = 0.5
+    # final score: none = class probability; mask_mean = class probability x mean sigma(P C^T) over the mask's
+    # pixels (YOLACT++'s mask re-scoring without its learned head; docs/BENCHMARKS.md)
+    rescore: str = "none"
 
 
 @dataclass(frozen=True)
@@ -221,6 +224,9 @@ class TrainConfig:
     # planes smaller than this at network input (after augmentation) are not training targets
     min_instance_area_px: int = 16
     out: str = "runs/train"
+    # a model file (.safetensors) to start from (fine-tuning): every tensor whose name and shape match is loaded,
+    # the rest keep their fresh initialisation (both lists are printed); empty: ImageNet backbone, new heads
+    init: str = ""
     optimizer: str = "adam"  # adam (the paper) | adamw | sgd
     lr: float = 1e-4
     momentum: float = 0.9

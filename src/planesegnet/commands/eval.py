@@ -58,6 +58,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seg-score-threshold", type=float, default=None, metavar="S",
                         help="predictions with score > S make the label map for VOI/RI/SC "
                              "(default: the model's score threshold; 0.5 for a results file)")
+    parser.add_argument("--rescore", choices=("none", "mask_mean"), default=None,
+                        help="final score of a detection (default: the model's own; for ablations)")
     parser.add_argument("--nms", choices=("ff", "fast", "greedy", "none"), default=None,
                         help="suppression used by the model (default: the model's own; for ablations)")
     parser.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
@@ -147,8 +149,8 @@ def run(args) -> int:
     meta = {"annotations": str(args.annotations), "depth": None if depth_dir is None else str(depth_dir),
             "depth_scale": depth_scale}
     if args.results is not None:
-        if args.nms is not None:
-            raise InputError("--nms applies to a model run, not to a results file")
+        if args.nms is not None or args.rescore is not None:
+            raise InputError("--nms and --rescore apply to a model run, not to a results file")
         results = load_results(args.results, gt)
         threshold = 0.5 if args.seg_score_threshold is None else args.seg_score_threshold
         samples = results_samples(gt, results, image_ids=image_ids, depth_dir=depth_dir,
@@ -166,11 +168,16 @@ def run(args) -> int:
             root = "--images" if args.images is not None else f"the folder of {args.annotations}"
             raise InputError(f"{e} (file_name is relative to {root}; --images DIR sets another image root)") from None
         model = _load_model(args.model, device=args.device, runtime=args.runtime)
+        if args.rescore is not None:
+            from dataclasses import replace
+
+            model.cfg = replace(model.cfg, post=replace(model.cfg.post, rescore=args.rescore))
         threshold = (_model_score_threshold(model) if args.seg_score_threshold is None
                      else args.seg_score_threshold)
         samples = model_samples(gt, model, images_dir=images_dir, image_ids=image_ids, depth_dir=depth_dir,
                                 depth_scale=depth_scale or 1000.0, nms=args.nms, failures=failures)
-        meta.update(model=args.model or "bundled", nms=args.nms or "model default", device=args.device)
+        meta.update(model=args.model or "bundled", nms=args.nms or "model default",
+                    rescore=model.cfg.post.rescore, device=args.device)
 
     coco_evaluator = COCOEvaluator(gt)
     evaluator = DatasetEvaluators([coco_evaluator, SegmentationEvaluator(score_threshold=threshold,

@@ -196,7 +196,26 @@ class Trainer:
             elif per_process < 8:
                 self.info(f"note: BatchNorm is trained with {per_process} images per process; batch statistics "
                           "that small are noisy (model.backbone.frozen_bn=true keeps the ImageNet ones)")
+        if self.tc.init:
+            self._init_from(net, self.tc.init)
         return net
+
+    def _init_from(self, net: torch.nn.Module, path: str) -> None:
+        """Load the tensors of model file ``path`` whose names and shapes match ``net``'s (train.init)."""
+        from ..model.checkpoint import read_model_file
+
+        _, state, _ = read_model_file(path)
+        own = net.state_dict()
+        matched = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+        fresh = sorted(k for k in own if k not in matched and not k.endswith("num_batches_tracked"))
+        unused = sorted(k for k in state if k not in matched)
+        net.load_state_dict(matched, strict=False)
+        self.info(f"train.init={path}: {len(matched)} tensors loaded, {len(fresh)} new"
+                  + (f" ({', '.join(fresh[:6])}{', ...' if len(fresh) > 6 else ''})" if fresh else "")
+                  + (f", {len(unused)} of the file unused ({', '.join(unused[:4])}{', ...' if len(unused) > 4 else ''})"
+                     if unused else ""))
+        if not matched:
+            raise PlaneSegError(f"train.init={path}: no tensor of that model file fits this configuration")
 
     def _wrap(self, net: torch.nn.Module) -> torch.nn.Module:
         if not self.ctx.distributed:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 
 from ..structures import Planes
-from .boxes import decode_boxes
+from .boxes import crop_masks, decode_boxes
 from .letterbox import Letterbox
 from .masks import assemble_mask_logits, paste_masks
 from .nms import suppress
@@ -54,19 +54,46 @@ def detect(box_deltas: torch.Tensor, class_logits: torch.Tensor, coefficients: t
     return Detections(boxes[keep], cand_scores[keep], cand_coef[keep])
 
 
+RESCORE_MODES = ("none", "mask_mean")
+
+
+def mask_mean_scores(logits: torch.Tensor, boxes_proto: torch.Tensor, *, mask_threshold: float = 0.5
+                     ) -> torch.Tensor:
+    """Mask quality without a learned head: the mean σ(P Cᵀ) over each mask's own pixels (prototype pixels inside
+    its box above ``mask_threshold``); 0 for an empty mask. A confident mask (σ near 1 wherever it is on) scores
+    near 1, a hesitant blob near the threshold.
+
+    logits (n, Hp, Wp), boxes_proto (n, 4) xyxy in prototype pixels -> (n,) in [0, 1].
+    """
+    probs = torch.sigmoid(logits)
+    on = crop_masks(probs > mask_threshold, boxes_proto).to(probs.dtype)  # (n, Hp, Wp)
+    count = on.sum(dim=(1, 2))
+    return torch.where(count > 0, (probs * on).sum(dim=(1, 2)) / count.clamp(min=1.0), torch.zeros_like(count))
+
+
 def assemble(detections: Detections, prototypes: torch.Tensor, letterbox: Letterbox, *, proto_stride: int,
-             mask_threshold: float = 0.5, score_threshold: float = 0.0) -> Planes:
+             mask_threshold: float = 0.5, score_threshold: float = 0.0, rescore: str = "none") -> Planes:
     """Masks σ(P Cᵀ) of the kept detections, upsampled straight to the original image, cropped by box, thresholded.
 
     prototypes (Hp, Wp, k) for this image -> Planes at (letterbox.height, letterbox.width).
     Detections at or below ``score_threshold`` are dropped first (so they are never upsampled).
+    rescore: "none" (score = class probability) or "mask_mean" (YOLACT++'s mask re-scoring without its learned
+    head: score × ``mask_mean_scores``; the planes are re-sorted and the threshold applies to the new score).
     """
+    if rescore not in RESCORE_MODES:
+        raise ValueError(f"rescore={rescore!r}: expected one of {', '.join(RESCORE_MODES)}")
     sel = detections.scores > score_threshold
     boxes_in = detections.boxes[sel]
     coef = detections.coefficients[sel]
     scores = detections.scores[sel]
-    boxes = letterbox.boxes_to_image(boxes_in)
     logits = assemble_mask_logits(prototypes.float(), coef)  # (n, Hp, Wp)
+    if rescore == "mask_mean" and len(scores):
+        # the factor is <= 1, so a detection dropped above could never have passed after re-scoring
+        scores = scores * mask_mean_scores(logits, boxes_in / proto_stride, mask_threshold=mask_threshold)
+        order = torch.argsort(scores, descending=True, stable=True)
+        order = order[scores[order] > score_threshold]
+        boxes_in, coef, scores, logits = boxes_in[order], coef[order], scores[order], logits[order]
+    boxes = letterbox.boxes_to_image(boxes_in)
     step = (letterbox.scale_y / proto_stride, letterbox.scale_x / proto_stride)
     masks = paste_masks(logits, boxes, image_size=(letterbox.height, letterbox.width), step=step,
                         threshold=mask_threshold)
