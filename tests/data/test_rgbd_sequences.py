@@ -1,7 +1,7 @@
 """Sequence readers with poses and time: 7-Scenes (on its real frames in ../shared/data/sequences, skipped where
 absent, and on hand-made folders) and TUM's ground-truth association (on a hand-made groundtruth.txt)."""
+import json
 import os
-import shutil
 from pathlib import Path
 
 import cv2
@@ -203,3 +203,82 @@ def test_real_tum_fr1_rpy_poses():
     j = np.argmin(np.abs(gt[:, 0] - reader.timestamps[i]))
     assert abs(gt[j, 0] - reader.timestamps[i]) <= 0.02
     assert np.allclose(reader[i].pose[:3, 3], gt[j, 1:4])
+
+
+W, H, F = 128, 96, 100.0
+
+
+def _spin(t, omega=10.0):
+    """Camera-to-world rotation of a camera turning about its y axis at ``omega`` rad/s (0 at t = 10.04)."""
+    a = omega * (t - 10.04)
+    return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+
+def _render(t):
+    """Depth (m) at time t: a 0.6 m square 2 m ahead of the origin in front of a wall at 3 m."""
+    v, u = np.mgrid[:H, :W]
+    rays = np.stack([(u - 63.5) / F, (v - 47.5) / F, np.ones((H, W))], -1)
+    d_world = rays @ _spin(t).T
+    s_square = 2.0 / d_world[..., 2]
+    hit = (np.abs(s_square * d_world[..., 0]) < 0.3) & (np.abs(s_square * d_world[..., 1]) < 0.3)
+    return np.where(hit, s_square, 3.0 / d_world[..., 2])  # camera-frame z = s (the ray's z is 1)
+
+
+def _rotating_camera_folder(tmp_path: Path) -> Path:
+    """TUM layout: colour at t = 10.04, depth stamped 10.058 but taken at 10.048 (stamp - 10 ms), mocap at 100 Hz."""
+    root = tmp_path / "rgbd_dataset_freiburg1_spin"
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    Image.fromarray(np.round(_render(10.048) * 5000).astype(np.uint16)).save(root / "depth" / "10.058000.png")
+    Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(root / "rgb" / "10.040000.png")
+    (root / "rgb.txt").write_text("10.040000 rgb/10.040000.png\n")
+    (root / "depth.txt").write_text("10.058000 depth/10.058000.png\n")
+    rows = []
+    for k in range(11):
+        t = 10.0 + 0.01 * k
+        a = 10.0 * (t - 10.04)
+        rows.append(f"{t:.4f} 0 0 0 0 {np.sin(a / 2):.9f} 0 {np.cos(a / 2):.9f}\n")
+    (root / "groundtruth.txt").write_text("".join(rows))
+    (root / "intrinsics.json").write_text(json.dumps({"fx": F, "fy": F, "cx": 63.5, "cy": 47.5, "width": W,
+                                                      "height": H}))
+    return root
+
+
+def test_tum_sync_depth_moves_depth_to_the_colour_time(tmp_path):
+    root = _rotating_camera_folder(tmp_path)
+    truth = _render(10.04)  # what a depth camera at the colour image's time would have seen
+    near = truth < 2.5
+
+    def agreement(depth):
+        """share of the square's true pixels (at the colour time) where the depth map shows the square"""
+        return float(((depth > 0) & (depth < 2.5))[near].mean())
+
+    raw = open_rgbd(root)[0]
+    synced_reader = open_rgbd(root, sync_depth=True, depth_time_offset_s=-0.01)
+    synced = synced_reader[0]
+    # 8 ms at 10 rad/s = 0.08 rad = ~8 px of a ~30 px square: the raw depth misses a quarter of it; the sync
+    # puts it back up to the z-buffer's nearest-pixel rounding and the re-projection's holes (a pixel column)
+    assert agreement(raw.depth) < 0.8
+    assert agreement(synced.depth) > 0.95
+    both = (synced.depth > 0) & (truth > 0)
+    assert np.median(np.abs(synced.depth[both] - truth[both])) < 0.01
+    assert np.allclose(synced_reader.depth_motion[0][:3, 3], 0, atol=1e-9)
+    assert synced.timestamp == pytest.approx(10.04)
+    (root / "groundtruth.txt").unlink()
+    with pytest.raises(InputError, match="sync_depth needs the ground-truth"):
+        open_rgbd(root, sync_depth=True)
+
+
+def test_interpolate_pose_slerp_and_gaps():
+    from planesegnet.data.rgbd_tum import interpolate_pose
+
+    def row(t, angle, x):
+        return [t, x, 0, 0, 0, 0, np.sin(angle / 2), np.cos(angle / 2)]  # rotation about z
+
+    traj = np.array([row(0.0, 0.0, 0.0), row(0.01, 0.2, 1.0), row(0.5, 0.4, 2.0)])
+    T = interpolate_pose(traj, 0.0025)
+    assert np.allclose(T[:3, 3], [0.25, 0, 0])
+    assert np.arctan2(T[1, 0], T[0, 0]) == pytest.approx(0.05)  # a quarter of the way in angle too
+    assert interpolate_pose(traj, 0.2) is None      # between rows 0.49 s apart: a gap in the capture
+    assert interpolate_pose(traj, -0.1) is None and interpolate_pose(traj, 0.6) is None
+    assert np.allclose(interpolate_pose(traj, 0.0), np.eye(4))

@@ -16,8 +16,13 @@ EXAMPLES = """\
   planeseg label --rgbd area_1/data --out s2d3ds/area_1 --format 2d3ds --shard 3/16 --resume
       machine 3 of 16 (0-based); each writes OUT/frames/ and its annotations.shard-3-of-16.json; rerun
       'planeseg label --rgbd ... --out ... --resume' (no --shard) afterwards to assemble annotations.json
+  planeseg label --rgbd rgbd_dataset_freiburg1_rpy --out tum_fr1_rpy --sync-depth
+      fast camera motion: depth moved to the colour image's time with groundtruth.txt before labelling
   planeseg label --rgbd 7scenes/redkitchen/seq-01 --out redkitchen --format 7scenes
       depth re-projected into the colour camera (7-Scenes' depth is not registered to its colour)
+  planeseg label --rgbd rgbd_dataset_freiburg1_rpy --out tum_fr1_rpy --resume --training-labels --holdout 0.2
+      training labels (planes >= 1 %, fragments / no depth / 2 px outline bands as iscrowd ignore regions),
+      the last 20 % of the frames by time held out, 1 s gap: training_labels_{train,holdout}.json
   planeseg label --rgbd scans/scene0000_00 --out sc0 --format scannet --param pixel_distance_sigma=3
   planeseg label --rgbd recordings/room1 --out labels/room1_depth --param colour_split=false
       depth only: without the colour stage that separates skirting, pictures and trims by their colour
@@ -35,10 +40,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="skip frames already labelled in --out")
     p.add_argument("--camera", choices=["fr1", "fr2", "fr3"], help="TUM camera, if the folder name does not say")
     p.add_argument("--depth-scale", type=float, help="generic layout: override intrinsics.json depth_scale")
+    p.add_argument("--sync-depth", action="store_true",
+                   help="TUM with groundtruth.txt: move each depth map to its colour image's time with the "
+                        "ground-truth motion (fast motion puts depth edges pixels off the colour)")
     p.add_argument("--seed", type=int, default=0, help="RANSAC seed (mixed with each frame name)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="override a labeller parameter (see planesegnet.labelling.NDTRansacParams), repeatable")
     p.add_argument("--limit", type=int, metavar="N", help="only the first N frames of the dataset")
+    t = p.add_argument_group("training labels (planesegnet.labelling.training_labels; docs/TRAINING.md)")
+    t.add_argument("--training-labels", action="store_true",
+                   help="also write OUT/training_labels.json: planes >= --min-area, ignore regions as iscrowd")
+    t.add_argument("--min-area", type=float, default=0.01, metavar="F",
+                   help="a training plane covers at least F of the image (default 0.01)")
+    t.add_argument("--fragments", choices=["ignore", "drop"], default="ignore",
+                   help="labelled instances under --min-area: ignore regions (default) or background")
+    t.add_argument("--no-depth", choices=["ignore", "background"], default="ignore",
+                   help="depth-less pixels that no plane covers: ignore regions (default) or background")
+    t.add_argument("--border-ignore", type=int, default=2, metavar="PX",
+                   help="ignore band of PX pixels on each side of a plane outline (default 2; 0 = none)")
+    t.add_argument("--holdout", type=float, default=None, metavar="F",
+                   help="time split: the last F of the frames -> training_labels_holdout.json (+ "
+                        "annotations_holdout.json, all planes), the rest -> training_labels_train.json")
+    t.add_argument("--holdout-gap", type=float, default=1.0, metavar="S",
+                   help="training frames end at least S time units (TUM: seconds) before the hold-out (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -85,6 +109,20 @@ def run(args) -> int:
         options["camera"] = args.camera
     if args.depth_scale is not None:
         options["depth_scale"] = args.depth_scale
+    if args.sync_depth:
+        from ..data.rgbd import detect_format
+
+        if (args.format if args.format != "auto" else detect_format(args.rgbd)) != "tum":
+            raise InputError("--sync-depth applies to TUM sequences (--format tum) only")
+        options["sync_depth"] = True
+    rules = None
+    if args.training_labels or args.holdout is not None:
+        from ..labelling.training_labels import TrainingLabelRules
+
+        if shard[1] > 1:
+            raise InputError("--training-labels: run it once all shards are done (without --shard)")
+        rules = TrainingLabelRules(min_area=args.min_area, fragments=args.fragments, no_depth=args.no_depth,
+                                   border_px=args.border_ignore).validate()
     summary = label_dataset(args.rgbd, args.out, format=args.format, workers=args.workers, shard=shard,
                             resume=args.resume, params=params, progress=not args.quiet, limit=args.limit,
                             reader_options=options)
@@ -100,4 +138,16 @@ def run(args) -> int:
     elif done == summary.selected:
         print("annotations.json not written yet: other shards are not finished (rerun with --resume and no "
               "--shard once they are)")
+    if rules is not None:
+        from ..data.rgbd import open_rgbd
+        from ..labelling.training_labels import write_training_labels
+
+        reader = open_rgbd(args.rgbd, args.format, **options)
+        result = write_training_labels(args.out, reader, rules, holdout=args.holdout,
+                                       holdout_gap_s=args.holdout_gap, progress=not args.quiet)
+        ignored = ", ".join(f"{k} {v:g} %" for k, v in result["ignored_pct"].items())
+        print(f"training labels: {result['planes']} planes in {result['frames']} frames "
+              f"({result['planes'] / max(result['frames'], 1):.1f} per frame); ignored pixels: {ignored}")
+        for path in result["files"].values():
+            print(f"training labels: {path}")
     return 1 if summary.failed else 0

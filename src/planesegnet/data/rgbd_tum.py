@@ -7,7 +7,13 @@ Layout: ``rgb.txt`` and ``depth.txt`` ("timestamp path" per line, '#' comments),
 Depth and RGB frames are associated one-to-one by nearest timestamp within ``max_time_difference_s``
 (as TUM's associate.py does). A frame's ``timestamp`` is its colour image's (``depth_timestamps`` has the
 depth's); its ``pose`` is the ``groundtruth.txt`` row nearest that time if within ``max_pose_gap_s``
-(default 20 ms; the motion capture runs at 100 Hz), else None. Intrinsics: the per-camera calibration ``fr1``/``fr2``/``fr3`` given by
+(default 20 ms; the motion capture runs at 100 Hz), else None.
+
+``sync_depth=True`` (``planeseg label --sync-depth``) moves each depth map to its colour image's time: the
+camera motion between the two (from ``groundtruth.txt``, interpolated, with the depth taken at its stamp +
+``depth_time_offset_s``) is undone by re-projecting the depth. In fast motion (fr1_rpy) colour and depth are up
+to 20 ms apart and depth edges sit a median 2-3.5 px off the colour edges; labels made from the synced depth
+fall on the colour image. It uses the ground truth, so it is for labelling, never for SLAM input. Intrinsics: the per-camera calibration ``fr1``/``fr2``/``fr3`` given by
 ``camera=``, else an ``intrinsics.json`` in the folder, else the ``freiburgN`` / ``frN`` in the folder name.
 """
 from __future__ import annotations
@@ -20,9 +26,14 @@ import numpy as np
 
 from ..errors import InputError
 from ..utils.io import read_depth_png, read_rgb
-from .rgbd import Intrinsics, RGBDFrame, RGBDReader, load_intrinsics_json, quaternion_pose, safe_stem
+from .rgbd import (Intrinsics, RGBDFrame, RGBDReader, load_intrinsics_json, quaternion_pose, reproject_depth,
+                   safe_stem)
 
 TUM_DEPTH_SCALE = 5000.0
+#: a TUM depth map is taken this long after its time stamp relative to the colour image's (seconds): the
+#: offset that best aligns depth edges with colour edges once the ground-truth motion between the two times is
+#: undone (fr1_rpy, bench/tum_depth_sync.py: mean colour gradient at depth edges 0.265 -> 0.319)
+DEPTH_TIME_OFFSET_S = -0.0175
 # TUM's published RGB calibrations (fx, fy, cx, cy) at 640×480; the depth is registered to these
 TUM_INTRINSICS = {
     "fr1": Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480),
@@ -95,6 +106,32 @@ def nearest_within(t_query, t_ref, max_gap: float) -> list[tuple[int, int]]:
     return [(int(i), int(order[pick[i]])) for i in np.nonzero(gap <= max_gap)[0]]
 
 
+def interpolate_pose(trajectory: np.ndarray, t: float, *, max_gap_s: float = 0.05) -> Optional[np.ndarray]:
+    """Camera-to-world (4, 4) at time ``t`` from a trajectory (N, 8) [t, tx, ty, tz, qx, qy, qz, qw] sorted by
+    time: linear in translation, spherical-linear in rotation between the two rows around ``t``. None where
+    ``t`` is outside the trajectory or those rows are more than ``max_gap_s`` apart (a gap in the capture)."""
+    times = trajectory[:, 0]
+    j = int(np.searchsorted(times, t))
+    if j == 0 or j == len(times):
+        if len(times) and abs(times[min(j, len(times) - 1)] - t) < 1e-9:
+            return quaternion_pose(*trajectory[min(j, len(times) - 1), 1:8])
+        return None
+    a, b = trajectory[j - 1], trajectory[j]
+    if b[0] - a[0] > max_gap_s:
+        return None
+    w = (t - a[0]) / (b[0] - a[0]) if b[0] > a[0] else 0.0
+    qa, qb = a[4:8] / np.linalg.norm(a[4:8]), b[4:8] / np.linalg.norm(b[4:8])
+    if np.dot(qa, qb) < 0:  # the shorter way round
+        qb = -qb
+    angle = np.arccos(np.clip(np.dot(qa, qb), -1.0, 1.0))
+    if angle < 1e-9:
+        q = qa
+    else:
+        q = (np.sin((1 - w) * angle) * qa + np.sin(w * angle) * qb) / np.sin(angle)
+    tr = (1 - w) * a[1:4] + w * b[1:4]
+    return quaternion_pose(*tr, *q)
+
+
 def tum_camera_from_name(path: Path) -> Optional[str]:
     """'fr1' / 'fr2' / 'fr3' from a folder name like rgbd_dataset_freiburg1_xyz or fr2_desk, else None."""
     for part in reversed(Path(path).resolve().parts):
@@ -109,7 +146,8 @@ class TUMReader(RGBDReader):
 
     def __init__(self, root, *, camera: Optional[str] = None, intrinsics=None,
                  max_time_difference_s: float = 0.02, max_pose_gap_s: float = 0.02,
-                 depth_scale: float = TUM_DEPTH_SCALE):
+                 depth_scale: float = TUM_DEPTH_SCALE, sync_depth: bool = False,
+                 depth_time_offset_s: float = DEPTH_TIME_OFFSET_S):
         super().__init__(root)
         root = self.root
         if intrinsics is not None:
@@ -153,6 +191,18 @@ class TUMReader(RGBDReader):
             t_gt = np.array([t for t, _ in rows], np.float64)
             for i, j in nearest_within(self.timestamps, t_gt, max_pose_gap_s):
                 self.poses[i] = quaternion_pose(*(float(x) for x in rows[j][1][:7]))
+        # sync_depth: per frame, X_colour_cam = motion @ X_depth_cam (None: no ground truth around both times)
+        self.depth_motion: list[Optional[np.ndarray]] = [None] * len(pairs)
+        if sync_depth:
+            if not gt.is_file():
+                raise InputError(f"{gt}: sync_depth needs the ground-truth trajectory (no such file)")
+            traj = np.array([[t] + [float(x) for x in f[:7]] for t, f in rows], np.float64)
+            traj = traj[np.argsort(traj[:, 0], kind="stable")]
+            for i in range(len(pairs)):
+                p_rgb = interpolate_pose(traj, self.timestamps[i])
+                p_depth = interpolate_pose(traj, self.depth_timestamps[i] + depth_time_offset_s)
+                if p_rgb is not None and p_depth is not None:
+                    self.depth_motion[i] = np.linalg.inv(p_rgb) @ p_depth
 
     @classmethod
     def detect(cls, root: Path) -> bool:
@@ -164,6 +214,10 @@ class TUMReader(RGBDReader):
         if rgb.shape[:2] != depth.shape:
             raise InputError(f"{self.rgb_paths[i]}: RGB is {rgb.shape[1]}x{rgb.shape[0]} but "
                              f"{self.depth_paths[i].name} is {depth.shape[1]}x{depth.shape[0]}")
+        motion = self.depth_motion[i]
+        if motion is not None:
+            k = self.intrinsics.with_size(depth.shape[1], depth.shape[0])
+            depth = reproject_depth(depth, k, k, motion[:3, :3], motion[:3, 3])
         return RGBDFrame(name=self.names[i], depth=depth, intrinsics=self.intrinsics, rgb=rgb,
                          pose=self.poses[i], timestamp=self.timestamps[i], rgb_path=self.rgb_paths[i],
                          source=str(self.depth_paths[i]))

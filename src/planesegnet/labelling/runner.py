@@ -3,7 +3,7 @@ machines, resuming, and assembly of one COCO ``annotations.json``.
 
 Output folder::
 
-    OUT/label_config.json        format, source folder and labeller parameters of the run
+    OUT/label_config.json        format, reader options, source folder and labeller parameters of the run
     OUT/frames/<stem>.json       one per labelled frame (written last, atomically: it marks the frame done)
     OUT/labels/<stem>.png        uint16 label map, k = k-th annotation of the frame
     OUT/rgb/<stem>.jpg           only for frames whose RGB is not a file on disk at that size (.mat, .npz, ...)
@@ -164,7 +164,8 @@ def _check_config(out: Path, config: dict, resume: bool) -> None:
             old = json.loads(path.read_text())
         except json.JSONDecodeError:
             old = None
-        if old is not None and (old.get("params") != config["params"] or old.get("format") != config["format"]):
+        if old is not None and (old.get("params") != config["params"] or old.get("format") != config["format"]
+                                or old.get("reader_options", {}) != config["reader_options"]):
             raise InputError(f"{path}: this folder was labelled with other parameters or format; "
                              "use a new --out, or run without --resume to relabel")
     write_json_atomic(path, config, indent=1)
@@ -193,7 +194,7 @@ def label_dataset(rgbd, out, *, format: Optional[str] = None, workers: int = 1, 
                          "truth?); choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     config = {"version": FORMAT_VERSION, "format": fmt, "rgbd": str(Path(rgbd).resolve()),
-              "params": json.loads(json.dumps(asdict(params)))}
+              "params": json.loads(json.dumps(asdict(params))), "reader_options": dict(reader_options or {})}
     _check_config(out, config, resume)
     summary = LabelSummary(total=len(names), selected=len(selected))
     todo = []
