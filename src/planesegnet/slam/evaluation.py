@@ -55,7 +55,8 @@ def evaluate(est_times, est_poses, gt_times, gt_poses, *, max_time_difference_s:
 
 
 def plot_trajectories(path, est, ref, title: str = "") -> None:
-    """Top-down (x-y) plot of the aligned estimate against the ground truth, with evo's plotting."""
+    """Top-down (x-y: the ground truth's frame, z up on the real sequences) plot of the aligned estimate against
+    the ground truth, with evo's plotting."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -72,23 +73,24 @@ def plot_trajectories(path, est, ref, title: str = "") -> None:
 
 
 def plot_map(path, points, colours, poses, title: str = "") -> None:
-    """Top-down picture of the map points (coloured by plane) with the camera path."""
+    """Top-down picture of the map points (coloured by plane) with the camera path. The map's frame is the first
+    camera's (x right, y down, z forward), so "from above" is the x-z plane, looking along +y."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig, ax = plt.subplots(figsize=(5, 5))
     if len(points):
-        order = np.argsort(points[:, 2])  # higher points drawn last, as seen from above
-        ax.scatter(points[order, 0], points[order, 1], c=colours[order] / 255.0, s=1, linewidths=0)
+        order = np.argsort(-points[:, 1])  # higher points (smaller y) drawn last, as seen from above
+        ax.scatter(points[order, 0], points[order, 2], c=colours[order] / 255.0, s=1, linewidths=0)
     if len(poses):
-        xy = np.array([p[:3, 3] for p in poses])
-        ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1, label="camera")
+        xz = np.array([p[:3, 3] for p in poses])
+        ax.plot(xz[:, 0], xz[:, 2], "k-", lw=1, label="camera")
         ax.legend()
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set_ylabel("z (m)")
     ax.set_title(title)
     _save(fig, path)
 
