@@ -154,7 +154,7 @@ def test_mismatched_files_and_missing_inputs_are_clear_errors(data, capsys):
         (["--annotations", data / "annotations.json", "--results", results, "--limit", "0"], "--limit must be"),
         (["--annotations", data / "annotations.json", "--results", results, "--seg-score-threshold", "nan"],
          "must be in [0, 1]"),
-        (["--annotations", data / "annotations.json", "--results", results, "--nms", "fast"], "--nms applies"),
+        (["--annotations", data / "annotations.json", "--results", results, "--nms", "fast"], "--nms and --rescore apply"),
     ]
     for argv, message in cases:
         code, _, err = _eval(argv, capsys)

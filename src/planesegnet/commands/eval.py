@@ -177,7 +177,7 @@ def run(args) -> int:
         samples = model_samples(gt, model, images_dir=images_dir, image_ids=image_ids, depth_dir=depth_dir,
                                 depth_scale=depth_scale or 1000.0, nms=args.nms, failures=failures)
         meta.update(model=args.model or "bundled", nms=args.nms or "model default",
-                    rescore=model.cfg.post.rescore, device=args.device)
+                    rescore=args.rescore or "model default", device=args.device)
 
     coco_evaluator = COCOEvaluator(gt)
     evaluator = DatasetEvaluators([coco_evaluator, SegmentationEvaluator(score_threshold=threshold,
