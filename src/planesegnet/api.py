@@ -148,7 +148,18 @@ class PlaneSegNet:
         st = self.cfg.post.score_threshold if score_threshold is None else score_threshold
         return assemble(det, prototypes, lb, proto_stride=self.network.proto_stride,
                         mask_threshold=self.cfg.post.mask_threshold, score_threshold=st,
-                        rescore=self.cfg.post.rescore)
+                        rescore=self.cfg.post.rescore, mask_scorer=self._mask_scorer())
+
+    def _mask_scorer(self):
+        """The mask-IoU head's scoring function, or None (a model without one; an ONNX file carries none)."""
+        if self.cfg.post.rescore != "maskiou":
+            return None
+        net = self.network if isinstance(self.network, torch.nn.Module) else getattr(self, "torch_network", None)
+        head = getattr(net, "maskiou", None)
+        if head is None:
+            raise ValueError(f"{self.source or self.cfg.name}: post.rescore=maskiou needs a mask-IoU head "
+                             "(model.maskiou_head=true, trained); use post.rescore=mask_mean or none")
+        return head.score
 
     # ------------------------------------------------------------------ prediction
     def predict(self, rgb: np.ndarray, *, score_threshold: Optional[float] = None, nms: Optional[str] = None,

@@ -97,7 +97,8 @@ class PostprocessConfig:
     score_threshold: float = 0.3
     mask_threshold: float = 0.5
     # final score: none = class probability; mask_mean = class probability x mean sigma(P C^T) over the mask's
-    # pixels (YOLACT++'s mask re-scoring without its learned head; docs/BENCHMARKS.md)
+    # pixels (YOLACT++'s mask re-scoring without its learned head); maskiou = class probability x the learned
+    # mask-IoU head's prediction (needs model.maskiou_head; docs/BENCHMARKS.md)
     rescore: str = "none"
 
 
@@ -122,6 +123,8 @@ class ModelConfig:
     input: InputConfig = field(default_factory=InputConfig)
     # YOLACT's auxiliary semantic segmentation head on P3 (training only)
     semantic_head: bool = True
+    # YOLACT++'s mask re-scoring head (model/maskiou.py), used with post.rescore=maskiou
+    maskiou_head: bool = False
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,9 @@ class LossConfig:
     alpha: float = 1.5
     beta: float = 6.125
     semantic_weight: float = 1.0
+    # weight of the mask-IoU head's loss (model.maskiou_head); its input is detached, so this only sets how fast
+    # that head learns relative to the optimiser's step
+    maskiou_weight: float = 1.0
     pos_iou: float = 0.5
     neg_iou: float = 0.4
     negpos_ratio: int = 3
@@ -227,6 +233,9 @@ class TrainConfig:
     # a model file (.safetensors) to start from (fine-tuning): every tensor whose name and shape match is loaded,
     # the rest keep their fresh initialisation (both lists are printed); empty: ImageNet backbone, new heads
     init: str = ""
+    # top-level modules not trained (their weights stay as built / loaded): any of backbone, fpn, protonet, head,
+    # semantic_head, maskiou; e.g. [backbone, fpn, protonet, head, semantic_head] trains only the mask-IoU head
+    freeze: tuple = ()
     optimizer: str = "adam"  # adam (the paper) | adamw | sgd
     lr: float = 1e-4
     momentum: float = 0.9

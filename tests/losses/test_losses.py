@@ -8,6 +8,10 @@ from planesegnet.losses import (BACKGROUND, IGNORE, box_loss, compute_losses, co
                                 loss_weights, mask_loss, semantic_loss, weighted_sum)
 from planesegnet.model.network import NetworkOutput
 
+# numerically sensitive: losses against hand-computed values (vectorised exp/log); `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
+
 
 def _f(t) -> float:
     return float(t.detach()) if isinstance(t, torch.Tensor) else float(t)
@@ -76,9 +80,9 @@ def test_semantic_loss():
 
 
 def test_weights_and_sum():
-    cfg = type("L", (), {"alpha": 1.5, "beta": 6.125, "semantic_weight": 1.0})
+    cfg = type("L", (), {"alpha": 1.5, "beta": 6.125, "semantic_weight": 1.0, "maskiou_weight": 2.0})
     w = loss_weights(cfg)
-    assert w == {"conf": 1.0, "box": 1.5, "mask": 6.125, "semantic": 1.0}
+    assert w == {"conf": 1.0, "box": 1.5, "mask": 6.125, "semantic": 1.0, "maskiou": 2.0}
     losses = {"conf": torch.tensor(1.0), "box": torch.tensor(2.0), "mask": torch.tensor(0.5)}
     assert float(weighted_sum(losses, w)) == pytest.approx(1 + 3 + 3.0625)
     with pytest.raises(KeyError):

@@ -198,6 +198,18 @@ class Trainer:
                           "that small are noisy (model.backbone.frozen_bn=true keeps the ImageNet ones)")
         if self.tc.init:
             self._init_from(net, self.tc.init)
+        for name in self.tc.freeze:
+            part = getattr(net, str(name), None) if str(name) in dict(net.named_children()) else None
+            if part is None:
+                raise PlaneSegError(f"train.freeze: {name!r} is not a module of this network "
+                                    f"({', '.join(dict(net.named_children()))})")
+            for p in part.parameters():
+                p.requires_grad_(False)
+        if self.tc.freeze:
+            trainable = sum(p.numel() for p in net.parameters() if p.requires_grad)
+            self.info(f"train.freeze={list(self.tc.freeze)}: {trainable:,} parameters trained")
+            if trainable == 0:
+                raise PlaneSegError("train.freeze leaves no parameter to train")
         return net
 
     def _init_from(self, net: torch.nn.Module, path: str) -> None:
@@ -596,7 +608,8 @@ class Trainer:
         generator = torch.Generator().manual_seed(int(tc.seed) * 1_000_003 + step * 131 + ctx.rank)
         losses = compute_losses(out, batch.targets, matched, anchors, proto_stride=net.proto_stride,
                                 negpos_ratio=tc.loss.negpos_ratio, masks_to_train=tc.loss.masks_to_train,
-                                num_positives=num_positives, generator=generator)
+                                num_positives=num_positives, generator=generator,
+                                maskiou_head=getattr(net, "maskiou", None))
         total = weighted_sum(losses, weights)
         finite = torch.isfinite(total).to(torch.float64).reshape(1)
         finite = all_reduce_sum(finite, ctx)

@@ -28,7 +28,7 @@ from ..ops.boxes import crop_masks, encode_boxes
 from ..ops.masks import assemble_mask_logits
 from .matching import IGNORE
 
-LOSS_NAMES = ("conf", "box", "mask", "semantic")
+LOSS_NAMES = ("conf", "box", "mask", "semantic", "maskiou")
 #: P3, where YOLACT's semantic head sits, is at stride 8 for every backbone
 SEMANTIC_STRIDE = 8
 
@@ -41,9 +41,9 @@ class TargetsLike(Protocol):
 
 
 def loss_weights(loss_cfg) -> dict[str, float]:
-    """{"conf": 1, "box": α, "mask": β, "semantic": semantic_weight} from a LossConfig."""
+    """{"conf": 1, "box": α, "mask": β, "semantic": semantic_weight, "maskiou": maskiou_weight} from a LossConfig."""
     return {"conf": 1.0, "box": float(loss_cfg.alpha), "mask": float(loss_cfg.beta),
-            "semantic": float(loss_cfg.semantic_weight)}
+            "semantic": float(loss_cfg.semantic_weight), "maskiou": float(loss_cfg.maskiou_weight)}
 
 
 def weighted_sum(losses: Mapping[str, torch.Tensor], weights: Mapping[str, float]) -> torch.Tensor:
@@ -136,6 +136,24 @@ def mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks
     return weighted.sum(dim=(1, 2)) / inside.sum(dim=(1, 2)).clamp(min=1.0)
 
 
+def mask_iou_targets(logits: torch.Tensor, target_masks: torch.Tensor, boxes: torch.Tensor,
+                     pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """The true IoU of each predicted mask, the mask-IoU head's regression target (YOLACT++).
+
+    logits (P, Hp, Wp) of the assembled masks, target_masks (P, Hp, Wp) soft ground truth in [0, 1], boxes (P, 4)
+    xyxy prototype pixels -> (P,): IoU at prototype resolution of (logit > 0 inside the box) with (target > 0.5);
+    pixels of weight < 0.5 (mostly inside an ignore region) count for neither; 0 when both are empty.
+    """
+    pred = crop_masks(logits > 0, boxes)
+    gt = target_masks > 0.5
+    if pixel_weights is not None:
+        valid = (pixel_weights >= 0.5)[None]
+        pred, gt = pred & valid, gt & valid
+    inter = (pred & gt).sum(dim=(1, 2)).float()
+    union = (pred | gt).sum(dim=(1, 2)).float()
+    return torch.where(union > 0, inter / union.clamp(min=1.0), torch.zeros_like(union))
+
+
 def semantic_loss(logits: torch.Tensor, targets: torch.Tensor, pixel_weights: Optional[torch.Tensor] = None
                   ) -> torch.Tensor:
     """YOLACT's auxiliary semantic segmentation loss: per image, BCE summed over classes, averaged over pixels;
@@ -169,7 +187,7 @@ def semantic_targets(masks: torch.Tensor, labels: torch.Tensor, *, num_classes: 
 def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tensor, anchors: torch.Tensor, *,
                    proto_stride: int, negpos_ratio: int = 3, masks_to_train: int = 100,
                    num_positives: Optional[float] = None,
-                   generator: Optional[torch.Generator] = None) -> dict[str, torch.Tensor]:
+                   generator: Optional[torch.Generator] = None, maskiou_head=None) -> dict[str, torch.Tensor]:
     """The named, normalised, unweighted losses of one batch.
 
     out: NetworkOutput (box_deltas (B, A, 4), class_logits (B, A, C+1), coefficients (B, A, k),
@@ -183,6 +201,8 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
     - "mask" uses at most ``masks_to_train`` positives per image (a random subset drawn with ``generator``),
       scaled up by n_pos / n_used so that it estimates the sum over every positive.
     - "semantic" (only when ``out.semantic_logits`` is given) is divided by the batch size.
+    - "maskiou" (only with a ``maskiou_head``, model/maskiou.py): smooth-L1 between the head's predicted IoU of each
+      trained positive's detached mask and its true IoU (``mask_iou_targets``), averaged over those positives.
     """
     b, a = matched_idxs.shape
     device = out.class_logits.device
@@ -209,6 +229,9 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
     # 0 · (one prototype value + one coefficient): keeps ProtoNet and the coefficient branch in the graph even
     # without positives (DDP needs a gradient for every parameter); one element each, so fp16 cannot overflow
     mask_sum = (out.prototypes.reshape(-1)[:1].float().sum() + out.coefficients.reshape(-1)[:1].float().sum()) * 0.0
+    iou_sum, iou_count = None, 0
+    if maskiou_head is not None:  # the same: every parameter of the head in the graph, positives or not
+        iou_sum = sum(p.reshape(-1)[:1].sum() for p in maskiou_head.parameters()) * 0.0
     for i, t in enumerate(targets):
         pos_idx = torch.nonzero(positive[i]).squeeze(1)
         n_i = pos_idx.numel()
@@ -228,7 +251,17 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
         per_instance = mask_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes,
                                  pixel_weights)
         mask_sum = mask_sum + per_instance.sum() * (n_i / pos_idx.numel())
+        if maskiou_head is not None:
+            with torch.no_grad():
+                logits = assemble_mask_logits(out.prototypes[i].detach().float(),
+                                              out.coefficients[i, pos_idx].detach().float())
+                target = mask_iou_targets(logits, gt_masks[gt_idx], boxes, pixel_weights)
+            pred = maskiou_head.score(logits, boxes)
+            iou_sum = iou_sum + F.smooth_l1_loss(pred, target, reduction="sum", beta=0.1)
+            iou_count += int(pos_idx.numel())
     losses["mask"] = mask_sum / normalizer
+    if maskiou_head is not None:
+        losses["maskiou"] = iou_sum / max(iou_count, 1)
 
     if out.semantic_logits is not None:
         num_classes, h, w = out.semantic_logits.shape[1:]

@@ -11,6 +11,7 @@ from ..config import ModelConfig
 from .anchors import cached_anchors
 from .fpn import FPN
 from .heads import PredictionHead, ProtoNet, SemanticHead
+from .maskiou import MaskIoUHead
 
 
 class NetworkOutput(NamedTuple):
@@ -34,11 +35,13 @@ class PlaneSegModel(nn.Module):
     """
 
     def __init__(self, *, backbone: nn.Module, fpn: FPN, protonet: ProtoNet, head: PredictionHead,
-                 semantic_head: Optional[SemanticHead] = None, anchor_sizes=(24, 48, 96, 192, 384),
+                 semantic_head: Optional[SemanticHead] = None, maskiou: Optional[nn.Module] = None,
+                 anchor_sizes=(24, 48, 96, 192, 384),
                  scales_per_octave: int = 3, aspect_ratios=(1.0, 0.5, 2.0), anchor_reference: int = 550):
         super().__init__()
         self.backbone, self.fpn, self.protonet, self.head = backbone, fpn, protonet, head
         self.semantic_head = semantic_head
+        self.maskiou = maskiou  # MaskIoUHead or None: run by post-processing and the loss, not by forward
         self.anchor_sizes = tuple(anchor_sizes)
         self.scales_per_octave = scales_per_octave
         self.aspect_ratios = tuple(aspect_ratios)
@@ -102,6 +105,7 @@ def build_model(cfg: ModelConfig) -> PlaneSegModel:
     head = PredictionHead(cfg.fpn.channels, channels=h.channels, num_convs=h.num_convs, num_anchors=num_anchors,
                           num_classes=cfg.num_classes, num_prototypes=cfg.protonet.num_prototypes)
     semantic = SemanticHead(cfg.fpn.channels, cfg.num_classes) if cfg.semantic_head else None
+    maskiou = MaskIoUHead() if cfg.maskiou_head else None
     for m in (fpn, protonet, head, semantic):
         if m is not None:
             _init_new_layers(m)
@@ -112,5 +116,6 @@ def build_model(cfg: ModelConfig) -> PlaneSegModel:
         # background prior: start with a plane confidence of ~1 % so the many easy negatives don't dominate
         head.cls.bias.view(num_anchors, cfg.num_classes + 1)[:, 0] = 4.6
     return PlaneSegModel(backbone=backbone, fpn=fpn, protonet=protonet, head=head, semantic_head=semantic,
+                         maskiou=maskiou,
                          anchor_sizes=h.anchor_sizes, scales_per_octave=h.scales_per_octave,
                          aspect_ratios=h.aspect_ratios, anchor_reference=h.anchor_reference)

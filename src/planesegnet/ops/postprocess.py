@@ -54,7 +54,7 @@ def detect(box_deltas: torch.Tensor, class_logits: torch.Tensor, coefficients: t
     return Detections(boxes[keep], cand_scores[keep], cand_coef[keep])
 
 
-RESCORE_MODES = ("none", "mask_mean")
+RESCORE_MODES = ("none", "mask_mean", "maskiou")
 
 
 def mask_mean_scores(logits: torch.Tensor, boxes_proto: torch.Tensor, *, mask_threshold: float = 0.5
@@ -72,24 +72,32 @@ def mask_mean_scores(logits: torch.Tensor, boxes_proto: torch.Tensor, *, mask_th
 
 
 def assemble(detections: Detections, prototypes: torch.Tensor, letterbox: Letterbox, *, proto_stride: int,
-             mask_threshold: float = 0.5, score_threshold: float = 0.0, rescore: str = "none") -> Planes:
+             mask_threshold: float = 0.5, score_threshold: float = 0.0, rescore: str = "none",
+             mask_scorer=None) -> Planes:
     """Masks σ(P Cᵀ) of the kept detections, upsampled straight to the original image, cropped by box, thresholded.
 
     prototypes (Hp, Wp, k) for this image -> Planes at (letterbox.height, letterbox.width).
     Detections at or below ``score_threshold`` are dropped first (so they are never upsampled).
     rescore: "none" (score = class probability) or "mask_mean" (YOLACT++'s mask re-scoring without its learned
-    head: score × ``mask_mean_scores``; the planes are re-sorted and the threshold applies to the new score).
+    head: score × ``mask_mean_scores``) or "maskiou" (score × ``mask_scorer(logits (n, Hp, Wp), boxes (n, 4) in
+    prototype pixels) -> (n,)``, the learned mask-IoU head); the planes are re-sorted and the threshold applies to
+    the new score.
     """
     if rescore not in RESCORE_MODES:
         raise ValueError(f"rescore={rescore!r}: expected one of {', '.join(RESCORE_MODES)}")
+    if rescore == "maskiou" and mask_scorer is None:
+        raise ValueError("rescore='maskiou' needs a mask_scorer (a model with model.maskiou_head=true)")
     sel = detections.scores > score_threshold
     boxes_in = detections.boxes[sel]
     coef = detections.coefficients[sel]
     scores = detections.scores[sel]
     logits = assemble_mask_logits(prototypes.float(), coef)  # (n, Hp, Wp)
-    if rescore == "mask_mean" and len(scores):
+    if rescore != "none" and len(scores):
         # the factor is <= 1, so a detection dropped above could never have passed after re-scoring
-        scores = scores * mask_mean_scores(logits, boxes_in / proto_stride, mask_threshold=mask_threshold)
+        boxes_proto = boxes_in / proto_stride
+        factor = (mask_mean_scores(logits, boxes_proto, mask_threshold=mask_threshold) if rescore == "mask_mean"
+                  else mask_scorer(logits, boxes_proto).to(scores.dtype))
+        scores = scores * factor
         order = torch.argsort(scores, descending=True, stable=True)
         order = order[scores[order] > score_threshold]
         boxes_in, coef, scores, logits = boxes_in[order], coef[order], scores[order], logits[order]
