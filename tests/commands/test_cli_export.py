@@ -1,6 +1,7 @@
 """`planeseg export` and `planeseg predict --runtime onnx` in subprocesses."""
 import json
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -12,6 +13,11 @@ from planesegnet.cli import main
 from planesegnet.engine.export import read_onnx_metadata
 from planesegnet.engine.onnx_runtime import OnnxPlaneSegNet
 from conftest import save_tiny_model, planeseg
+from plane_pairs import pair_planes
+
+# numerically sensitive: torch vs onnxruntime through the commands; `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
 
 TINY = ["model.backbone.pretrained=null", "model.input.width=160", "model.input.height=120",
         "model.post.conf_threshold=0.0", "model.post.score_threshold=0.0"]
@@ -40,8 +46,12 @@ def test_export_at_a_size_and_load_the_file(tmp_path, model_file, capsys):
                                                                      "model.input.height=96"])
     rgb = np.random.default_rng(5).integers(0, 255, (90, 140, 3), dtype=np.uint8)
     a, b = torch_model.predict(rgb), onnx_model.predict(rgb)
-    assert len(a) == len(b) > 0
-    assert torch.allclose(a.boxes, b.boxes, atol=0.5)
+    # near-tied scores may swap order and the 100-plane cap may keep a different last one (plane_pairs.py): pair
+    # by box; 0.5 px and 1e-4 in score are ~100x the float32 differences of two runtimes
+    pairs, missing_a, missing_b = pair_planes(a, b, threshold=0.0, cap=torch_model.cfg.post.max_detections,
+                                              score_tol=1e-4, box_px=0.5)
+    assert len(pairs) > 0 and not missing_a and not missing_b, (len(pairs), missing_a, missing_b)
+    assert all(abs(float(a.scores[i]) - float(b.scores[j])) < 1e-4 for i, j, _ in pairs)
 
 
 def test_export_argument_errors_are_one_line(tmp_path, model_file, capsys):
@@ -68,15 +78,21 @@ def test_predict_runtime_onnx_matches_torch(tmp_path, model_file):
                     "--no-progress")
     assert "1 images" in proc.stdout
     got = json.loads((tmp_path / "o" / "room.json").read_text())
-    ref = PlaneSegNet.from_pretrained(model_file).predict(rgb)  # the torch runtime, in this process
+    torch_model = PlaneSegNet.from_pretrained(model_file)
+    ref = torch_model.predict(rgb)  # the torch runtime, in this process
     assert (got["width"], got["height"]) == (130, 90)
-    assert len(got["planes"]) == len(ref) > 0
-    ref_boxes = ref.boxes.clone()
-    ref_boxes[:, 2:] -= ref_boxes[:, :2]  # xyxy -> COCO xywh
-    for p in got["planes"]:
-        nearest = int((ref_boxes - torch.tensor(p["bbox"])).abs().max(dim=1).values.argmin())
-        assert np.allclose(p["bbox"], ref_boxes[nearest].tolist(), atol=0.5)
-        assert abs(p["score"] - float(ref.scores[nearest])) < 1e-4
-        assert abs(p["area"] - int(ref.masks[nearest].sum())) <= max(1, 0.01 * p["area"])
+    boxes = torch.tensor([p["bbox"] for p in got["planes"]]).reshape(-1, 4)
+    boxes[:, 2:] += boxes[:, :2]  # COCO xywh -> xyxy
+    onnx_planes = SimpleNamespace(boxes=boxes, scores=torch.tensor([p["score"] for p in got["planes"]]))
+    # pair by box, allowing near-tied planes at the 100-plane cap to differ (plane_pairs.py); 0.5 px, 1e-4 in score
+    # and 1 % of the area are far above two runtimes' float32 differences (~1e-6)
+    pairs, missing_ref, missing_got = pair_planes(ref, onnx_planes, threshold=0.0,
+                                                  cap=torch_model.cfg.post.max_detections, score_tol=1e-4,
+                                                  box_px=0.5)
+    assert len(pairs) > 0 and not missing_ref and not missing_got, (len(pairs), missing_ref, missing_got)
+    for i, j, _ in pairs:
+        p = got["planes"][j]
+        assert abs(p["score"] - float(ref.scores[i])) < 1e-4
+        assert abs(p["area"] - int(ref.masks[i].sum())) <= max(1, 0.01 * p["area"])
     for name in ("room_labels.png", "room_overlay.jpg", "results.json"):
         assert (tmp_path / "o" / name).is_file()

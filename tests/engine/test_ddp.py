@@ -4,12 +4,17 @@ import socket
 import subprocess
 import sys
 
+import pytest
 import torch
 from toy_planes import TINY_MODEL, tiny_config, write_toy_dataset
 
 from planesegnet.engine.trainer import Trainer
 from planesegnet.model.checkpoint import read_model_file
 from planesegnet.model.network import build_model
+
+# numerically sensitive: two processes vs one: float32 sums in another order; `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
 
 
 def _free_port() -> int:
@@ -46,8 +51,15 @@ def test_two_process_ddp_matches_single_process(tmp_path):
     _, w_ddp, meta = read_model_file(tmp_path / "ddp" / "model.safetensors")
     assert meta["processes"] == 2 and meta["iterations"] == 3
     worst, key = max((float((w_single[k] - w_ddp[k]).abs().max()), k) for k in w_single)
-    assert worst < 1e-5, f"DDP weights differ from the single process by up to {worst} ({key})"
-    # the comparison is not vacuous: three steps moved the head far more than that from its initialisation
     torch.manual_seed(0)  # the trainer's initialisation (train.seed = 0)
     w_init = build_model(tiny_config(data, tmp_path, pretrained="imagenet").model).state_dict()
+    moved = max(float((w_single[k] - w_init[k]).abs().max()) for k in w_single if w_single[k].is_floating_point())
+    # What differs is only the order of float32 sums: batch 4 in one process vs 2 + 2 averaged by all-reduce, and
+    # the kernels oneDNN picks for each batch size (AVX2 or AVX-512). That moves weights by a small fraction of the
+    # largest update, also in tensors whose gradient is a near-cancelling sum (measured: 5e-4 of it with AVX-512
+    # kernels, 2e-5 with the AVX2 cap). Any DDP error (gradients summed instead of averaged, a shard missing or
+    # seen twice) changes the updates by tens of percent. 1 % of the largest update lies between the two.
+    assert worst < 0.01 * moved, f"DDP weights differ from the single process by up to {worst} ({key}), " \
+                                 f"the largest update is {moved}"
+    # the comparison is not vacuous: three steps moved the head far more than that from its initialisation
     assert float((w_single["head.cls.weight"] - w_init["head.cls.weight"]).abs().max()) > 100 * max(worst, 1e-7)

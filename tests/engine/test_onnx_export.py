@@ -23,6 +23,11 @@ from planesegnet.engine.onnx_runtime import OnnxGraph, OnnxPlaneSegNet, session_
 from planesegnet.errors import ModelFileError, PlaneSegError
 from planesegnet.ops.boxes import box_iou
 from planesegnet.ops.masks import assemble_mask_logits
+from plane_pairs import pair_planes
+
+# numerically sensitive: torch vs onnxruntime, fp32 vs int8; `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
 
 CONFIGS = {
     "lite": ("planesegnet_lite", ["model.backbone.pretrained=null", "model.input.width=160",
@@ -104,18 +109,13 @@ def lite(tmp_path_factory):
     return model, OnnxPlaneSegNet.from_file(path)
 
 
-def match_planes(ref, got):
-    """Pair each reference plane with the candidate of nearest box (scores can tie within float noise, so the
-    order alone is not a pairing). -> list of (ref index, got index, box L-inf distance)."""
-    pairs = []
-    used = set()
-    for i in range(len(ref)):
-        dist = (got.boxes - ref.boxes[i]).abs().max(dim=1).values
-        for j in dist.argsort().tolist():
-            if j not in used:
-                used.add(j)
-                pairs.append((i, j, float(dist[j])))
-                break
+def match_planes(ref, got, model):
+    """Pairs (ref index, got index, box distance) of two float32 runs, asserting that every plane clearly above the
+    cut has a partner (plane_pairs.py: near-tied scores may swap, the plane at the cut may differ). 0.5 px and 1e-4
+    in score are ~100x the float32 differences of two runtimes (oneDNN vs MLAS, AVX2 vs AVX-512: ~1e-6)."""
+    pairs, missing_ref, missing_got = pair_planes(ref, got, threshold=model.cfg.post.score_threshold,
+                                                  cap=model.cfg.post.max_detections, score_tol=1e-4, box_px=0.5)
+    assert len(pairs) > 0 and not missing_ref and not missing_got, (len(pairs), missing_ref, missing_got)
     return pairs
 
 
@@ -145,17 +145,19 @@ def test_onnxruntime_matches_torch_on_a_second_input(exported):
     for rgb in (scene(h, w, 3), scene(int(h * 1.6), int(w * 1.5), 4)):
         ref = model.predict(rgb)
         got = onnx_model.predict(rgb)
-        assert len(got) == len(ref) > 0
         assert int(ref.masks.sum()) > 0  # some masks are not empty: the IoU check below has something to test
-        for i, j, dist in match_planes(ref, got):
-            assert dist <= 0.5, (key, i, dist)
+        for i, j, dist in match_planes(ref, got, model):
             assert abs(float(ref.scores[i]) - float(got.scores[j])) < 1e-4
+            # mask logits differ by ~1e-5: only pixels whose logit is that close to 0 can flip, a sliver of the
+            # boundary, far under 1 % of a mask
             inter = int((ref.masks[i] & got.masks[j]).sum())
             union = int((ref.masks[i] | got.masks[j]).sum())
             assert union == 0 or inter / union >= 0.99, (key, i, inter, union)
     # the raw outputs agree too, and they really depend on the input
     x, _ = model.preprocess([scene(h, w, 5)])
     a, b = model.forward(x), onnx_model.forward(x)
+    # float32 through ~30 layers in two runtimes' kernels (oneDNN vs MLAS, each AVX2 or AVX-512) differs by
+    # ~1e-6-1e-5 of an output's scale; 1e-4 of it (at least 1e-4) leaves 10x room, and a wrong op is off by O(1)
     for name, ta, tb in zip(OUTPUT_NAMES, a, b):
         assert ta.shape == tb.shape and tb.dtype == torch.float32
         assert torch.allclose(ta, tb, atol=1e-4 * max(1.0, float(ta.abs().max()))), name
@@ -207,8 +209,7 @@ def test_same_interface_and_planes_as_torch(lite):
     planes = onnx_model.assemble(det, out.prototypes[0], lbs[0])
     assert isinstance(planes, Planes) and planes.masks.shape[1:] == (75, 130)
     expected = torch_model.predict(rgb)
-    assert len(planes) == len(expected) > 0
-    assert all(d <= 0.5 for _, _, d in match_planes(expected, planes))
+    match_planes(expected, planes, torch_model)
     # a batch runs image by image through the batch-1 graph and gives the single-image results
     batch = onnx_model.predict_batch([rgb, scene(60, 80, 9)])
     assert torch.equal(batch[0].masks, onnx_model.predict(rgb).masks)

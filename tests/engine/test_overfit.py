@@ -6,9 +6,14 @@ import os
 import subprocess
 import sys
 
+import pytest
 from toy_planes import TINY_MODEL, write_toy_dataset
 
 from planesegnet.api import PlaneSegNet
+
+# numerically sensitive: 80 training steps: the trajectory follows every rounding; `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
 
 
 def test_tiny_model_overfits_four_images(tmp_path):

@@ -5,6 +5,10 @@ import pytest
 from planesegnet.errors import InputError
 from planesegnet.labelling import NDTRansacParams, label_frame, segment_planes
 
+# numerically sensitive: the labeller's fits and thresholds (numpy/OpenCV SIMD paths); `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
+
 
 def _wall_with_picture(scene, proud_m):
     """A wall 2.6 m away, slightly turned, with a 90 x 60 cm rectangle ``proud_m`` in front of it."""

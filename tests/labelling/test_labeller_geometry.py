@@ -7,6 +7,10 @@ from planesegnet.labelling.geometry import (DepthNoise, block_mean_2x2, eigen_ba
                                             fit_plane_irls, plane_from_moments, quadratic_curvature)
 from planesegnet.labelling.ndt_ransac import NDTRansacParams, compute_cells, prepare_depth
 
+# numerically sensitive: closed-form eigen-decomposition, robust fits (numpy SIMD paths); `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
+
 
 def _plane_points(n_pts, rng, normal=(0.3, -0.2, -1.0), offset=2.0, noise=0.005):
     n = np.asarray(normal, float) / np.linalg.norm(normal)

@@ -5,6 +5,10 @@ import pytest
 from planesegnet.errors import InputError
 from planesegnet.labelling import NDTRansacParams, fit_mask_planes, label_frame, segment_planes
 
+# numerically sensitive: the labeller's fits and thresholds (numpy/OpenCV SIMD paths); `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
+
 
 def angle_deg(a, b):
     return float(np.degrees(np.arccos(np.clip(abs(np.dot(a[:3], b[:3])) / np.linalg.norm(a[:3]) /

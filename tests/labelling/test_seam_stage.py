@@ -1,9 +1,14 @@
 """The labeller's seam stage (labelling/seams.py): coplanar surfaces that a narrow gap separates."""
 import numpy as np
+import pytest
 
 from planesegnet.data.rgbd import Intrinsics
 from planesegnet.labelling import NDTRansacParams, segment_planes
 from planesegnet.labelling.seams import split_at_grooves
+
+# numerically sensitive: the labeller's fits and thresholds (numpy/OpenCV SIMD paths); `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
 
 
 def _doors(scene, gap_m=0.008, recess_m=0.02):

@@ -150,6 +150,7 @@ def test_output_shapes_and_channels(name, height, width):
         assert torch.isfinite(feature).all()
 
 
+@pytest.mark.numeric  # float32 in two kernel paths; rerun with kernels capped to AVX2
 def test_channels_last_input_gives_the_same_features():
     torch.manual_seed(0)
     backbone = build_backbone(BackboneConfig(name="resnet18", dcn_stages=(4, 5), dcn_interval=1)).eval()
@@ -158,6 +159,10 @@ def test_channels_last_input_gives_the_same_features():
         plain = backbone(x)
         channels_last = backbone.to(memory_format=torch.channels_last)(x.contiguous(
             memory_format=torch.channels_last))
+    # Two float32 evaluations (oneDNN's blocked vs channels-last kernels; AVX2 or AVX-512) round each conv's sums
+    # of up to K = 9·512 products in their own order: ~sqrt(K)·2^-24 ~ 4e-6 relative per conv, compounding over
+    # ResNet-18's 20 convs to ~1e-5 of the feature scale (features reach ~10). 1e-4 (abs and rel) is 10x that;
+    # measured: at most 6 % of this tolerance used, with and without the AVX2 cap. A wrong layout is off by O(1).
     for a, b in zip(plain, channels_last):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
 
@@ -274,6 +279,7 @@ def test_dcn_placement_follows_the_interval_convention():
     assert new_keys == {f"{n}.conv_offset.{p}" for n in expected for p in ("weight", "bias")}
 
 
+@pytest.mark.numeric  # float32 in two kernel paths; rerun with kernels capped to AVX2
 def test_dcn_network_starts_as_the_plain_network():
     # With the same trunk weights and zero-initialised offsets the deformable ResNet computes the same features.
     torch.manual_seed(0)
@@ -282,6 +288,9 @@ def test_dcn_network_starts_as_the_plain_network():
     deformable.load_state_dict(plain.state_dict(), strict=False)
     x = torch.randn(1, 3, 64, 64)
     with torch.no_grad():
+        # conv2d vs grid_sample + matmul for the deformable layers (exact samples at zero offset): only the
+        # summation order differs, ~1e-5 relative after ResNet-50's depth as above (features reach ~50); measured:
+        # at most 28 % of this tolerance used, with and without the AVX2 cap
         for a, b in zip(plain(x), deformable(x)):
             torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4)
 
@@ -296,6 +305,7 @@ def test_bad_dcn_settings_raise():
 
 
 # ---------------------------------------------------------------------------------------------- frozen BN
+@pytest.mark.numeric  # float32 in two kernel paths; rerun with kernels capped to AVX2
 def test_frozen_batchnorm_is_frozen():
     torch.manual_seed(0)
     bn = nn.BatchNorm2d(8, eps=1e-3)
@@ -313,6 +323,8 @@ def test_frozen_batchnorm_is_frozen():
     frozen.eval()
     out_eval = frozen(x)
     torch.testing.assert_close(out_train, out_eval)
+    # x·scale + shift vs (x − mean)/sqrt(var + eps)·w + b: a few float32 roundings per element (a few ulp, FMA or
+    # not), inside assert_close's float32 default (rtol 1.3e-6, ~11 ulp; atol 1e-5)
     torch.testing.assert_close(out_eval, bn.eval()(x))
     out_train.sum().backward()
     assert x.grad is not None  # gradients flow through to the input ...

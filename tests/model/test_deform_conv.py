@@ -11,9 +11,30 @@ import torch.nn.functional as F
 
 from planesegnet.model.backbones.deform_conv import ModulatedDeformConv2d, deform_conv2d
 
+# numerically sensitive: deformable conv (grid_sample + matmul) vs conv2d and float64; `make test` reruns
+# these tests with the kernels capped to AVX2 (Makefile)
+pytestmark = pytest.mark.numeric
+
 
 def _out_size(n: int, kernel: int, stride: int, padding: int, dilation: int) -> int:
     return (n + 2 * padding - dilation * (kernel - 1) - 1) // stride + 1
+
+
+EPS = torch.finfo(torch.float32).eps
+
+
+def _rounding_bound(x: torch.Tensor, weight: torch.Tensor, bias=None) -> float:
+    """How far two float32 evaluations of one (deformable) convolution of x may differ, whatever kernels run them.
+
+    Each output is a sum of K = C·kh·kw products and the bias, and each sample is a convex combination of pixels
+    times a mask <= 1, so |sample| <= max|x|. A float32 sum of K terms, in any order, is within K·u·Σ|terms| of
+    the exact value (u = EPS / 2, to first order), hence two evaluations (oneDNN's conv2d; grid_sample + a matmul
+    here; AVX2 or AVX-512 kernels) differ by at most K·EPS·(max_o Σ|w_o|·max|x| + max|b|). A fixed atol read off
+    one machine could be tighter than what another CPU's summation order gives; a wrong tap or a misplaced sample
+    is off by O(0.1–1), far above this (~1e-4 here)."""
+    k = weight[0].numel() + 1
+    scale = float(weight.abs().flatten(1).sum(1).max()) * float(x.abs().max())
+    return k * EPS * (scale + (float(bias.abs().max()) if bias is not None else 0.0))
 
 
 def _inputs(gen: torch.Generator, *, batch=2, channels=5, height=11, width=13, out_channels=7, kernel=3,
@@ -39,11 +60,12 @@ def test_zero_offset_unit_mask_equals_conv2d(stride, padding, dilation, channels
         x = x.contiguous(memory_format=torch.channels_last)
     out = deform_conv2d(x, torch.zeros(batch, 18, out_h, out_w), torch.ones(batch, 9, out_h, out_w),
                         weight, bias, stride, padding, dilation)
-    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+    bound = _rounding_bound(x, weight, bias)
+    torch.testing.assert_close(out, expected, atol=bound, rtol=0)
     assert out.is_contiguous(memory_format=torch.channels_last) == channels_last
     # mask None means unit modulation (DCNv1)
     out_v1 = deform_conv2d(x, torch.zeros(batch, 18, out_h, out_w), None, weight, bias, stride, padding, dilation)
-    torch.testing.assert_close(out_v1, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out_v1, expected, atol=bound, rtol=0)
 
 
 @pytest.mark.parametrize("shift_y,shift_x", [(0, 1), (-1, 0), (2, -1)])
@@ -63,7 +85,7 @@ def test_integer_offset_is_conv_of_shifted_input(shift_y, shift_x, stride):
     offset[:, :, 1] = shift_x
     out = deform_conv2d(x, offset.reshape(batch, 18, out_h, out_w), torch.ones(batch, 9, out_h, out_w),
                         weight, bias, stride, padding, 1)
-    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out, expected, atol=_rounding_bound(x, weight, bias), rtol=0)
 
 
 def test_half_pixel_offset_averages_the_neighbours_and_mask_scales():
@@ -80,9 +102,11 @@ def test_half_pixel_offset_averages_the_neighbours_and_mask_scales():
         offset[:, :, 1] = dx
         return deform_conv2d(x, offset.reshape(batch, 18, out_h, out_w), mask, weight, None, 1, 1, 1)
 
+    # three evaluations on the left and right together: twice the two-evaluation bound covers them
+    bound = 2 * _rounding_bound(x, weight)
     torch.testing.assert_close(shifted(0.5, ones), 0.5 * (shifted(0.0, ones) + shifted(1.0, ones)),
-                               atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(shifted(0.25, 0.3 * ones), 0.3 * shifted(0.25, ones), atol=1e-5, rtol=1e-5)
+                               atol=bound, rtol=0)
+    torch.testing.assert_close(shifted(0.25, 0.3 * ones), 0.3 * shifted(0.25, ones), atol=bound, rtol=0)
 
 
 def test_mask_selects_taps():
@@ -93,7 +117,7 @@ def test_mask_selects_taps():
     mask[:, 4] = 1.0
     out = deform_conv2d(x, torch.zeros(2, 18, 11, 13), mask, weight, bias, 1, 1, 1)
     expected = F.conv2d(x, weight[:, :, 1:2, 1:2], bias)
-    torch.testing.assert_close(out, expected, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(out, expected, atol=_rounding_bound(x, weight, bias), rtol=0)
 
 
 def _reference_deform_conv(x, offset, mask, weight, bias, stride, padding, dilation):
@@ -137,7 +161,9 @@ def test_random_offsets_match_per_pixel_reference(stride, padding, dilation):
     mask = torch.rand(1, 9, out_h, out_w, generator=gen)
     out = deform_conv2d(x, offset, mask, weight, bias, stride, padding, dilation)
     expected = _reference_deform_conv(x, offset, mask, weight, bias, stride, padding, dilation)
-    torch.testing.assert_close(out.double(), expected, atol=1e-5, rtol=1e-5)
+    # float32 against an exact (float64) reference: half the two-evaluation bound, plus the bilinear weights'
+    # own roundings (a few per sample), so the full bound covers it
+    torch.testing.assert_close(out.double(), expected, atol=_rounding_bound(x, weight, bias), rtol=0)
 
 
 def test_gradcheck():

@@ -71,11 +71,17 @@ def test_yolact_anchor_layout():
     assert a.tolist() == [[4, 4, 8, 8], [12, 4, 8, 8], [20, 4, 8, 8], [4, 12, 8, 8], [12, 12, 8, 8], [20, 12, 8, 8]]
 
 
+@pytest.mark.numeric  # float32 in two kernel paths; rerun with kernels capped to AVX2
 def test_adaptive_pool_matmul_equals_torch():
     x = torch.randn(2, 3, 17, 23)
+    # Both are float32 means over windows of at most H·W = 391 values, summed in different orders (two small MKL
+    # matmuls vs ATen's pooling kernel, AVX2 or AVX-512): a sum of n terms in any order is within n·u·Σ|x| of the
+    # exact one (u = eps / 2), so the two means differ by at most n·eps·max|x| (~2e-4 here; measured 1e-7). A wrong
+    # window boundary is off by O(0.1).
+    atol = 17 * 23 * torch.finfo(torch.float32).eps * float(x.abs().max())
     for size in [(1, 1), (2, 2), (5, 7), (17, 23)]:
         assert torch.allclose(adaptive_avg_pool2d_matmul(x, size), torch.nn.functional.adaptive_avg_pool2d(x, size),
-                              atol=1e-6)
+                              rtol=0, atol=atol)
 
 
 def test_rfa_is_added_to_c5_lateral_and_switchable():

@@ -45,6 +45,7 @@ def test_box_coding_round_trip():
     assert torch.allclose(encode_boxes(torch.tensor([[40.0, 25, 60, 55]]), anchors[:1]), torch.zeros(1, 4), atol=1e-6)
 
 
+@pytest.mark.numeric  # OpenCV's warpAffine vs a torch reference; rerun with kernels capped to AVX2
 def test_paste_equals_bilinear_interpolation_then_crop():
     g = torch.Generator().manual_seed(0)
     logits = torch.randn(5, 12, 16, generator=g)
@@ -58,6 +59,7 @@ def test_paste_equals_bilinear_interpolation_then_crop():
     assert fast[3].sum() == 0  # zero-width box
 
 
+@pytest.mark.numeric  # OpenCV's warpAffine vs a torch reference; rerun with kernels capped to AVX2
 def test_paste_non_integer_scale_agrees_with_reference():
     g = torch.Generator().manual_seed(1)
     logits = torch.randn(3, 30, 40, generator=g) * 3
