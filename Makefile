@@ -4,14 +4,20 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test install open3d clean
+# Reproducible installs: every pip install here takes -c constraints.txt, the exact version of every package
+# (dependencies of dependencies too) as CI tested them. `make lock` refreshes it: it resolves pyproject.toml's
+# dependencies (with the test and onnx extras, torch and the optional open3d) from nothing in a throwaway venv
+# and rewrites the file, so a dependency added to pyproject.toml is picked up as it is. Commit the new file.
+CONSTRAINTS := constraints.txt
 
-$(STAMP): pyproject.toml
+.PHONY: demo test install open3d lock clean
+
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q --upgrade pip -c $(CONSTRAINTS)
 	# torch first: on these machines 2.13.0 resolves to the CPU build (a bare `torch` pulls CUDA)
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q torch==2.13.0 -c $(CONSTRAINTS)
+	$(PY) -m pip install -q -e '.[test]' -c $(CONSTRAINTS)
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -40,7 +46,23 @@ test: $(STAMP)
 # it imports only with libusb present (apt-get needs root)
 open3d: $(STAMP)
 	command -v apt-get >/dev/null && apt-get install -y -q libusb-1.0-0 || echo "install libusb-1.0-0 yourself"
-	$(PY) -m pip install -q open3d
+	$(PY) -m pip install -q open3d -c $(CONSTRAINTS)
+
+# pip freeze of the throwaway venv without the project itself; local version labels (torch's +cpu) dropped, so
+# that torch==2.13.0 matches the CPU build here and the plain build elsewhere
+lock:
+	@set -e; tmp=$$(mktemp -d); trap 'rm -rf "$$tmp"' EXIT; \
+	$(PYTHON) -m venv "$$tmp/venv"; \
+	"$$tmp/venv/bin/python" -m pip install -q --upgrade pip; \
+	"$$tmp/venv/bin/python" -m pip install -q torch==2.13.0; \
+	"$$tmp/venv/bin/python" -m pip install -q '.[test,onnx]' open3d; \
+	{ echo "# Exact versions of every package the Makefile installs (pip install -c $(CONSTRAINTS)), as CI tested them"; \
+	  echo "# ($$("$$tmp/venv/bin/python" -c 'import platform; print("Python", platform.python_version(), platform.machine(), platform.system())')). Written by \`make lock\` (re-resolves pyproject.toml"; \
+	  echo "# from nothing in a throwaway venv); never edit by hand."; \
+	  "$$tmp/venv/bin/python" -m pip freeze --all | grep -viE '^planesegnet( |=|@)' | sed -E 's/\+[A-Za-z0-9.]+$$//'; \
+	} > $(CONSTRAINTS).tmp; \
+	mv $(CONSTRAINTS).tmp $(CONSTRAINTS); \
+	echo "wrote $(CONSTRAINTS): $$(grep -vc '^#' $(CONSTRAINTS)) packages"
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info planeseg-demo
