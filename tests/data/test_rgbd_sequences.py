@@ -282,3 +282,30 @@ def test_interpolate_pose_slerp_and_gaps():
     assert interpolate_pose(traj, 0.2) is None      # between rows 0.49 s apart: a gap in the capture
     assert interpolate_pose(traj, -0.1) is None and interpolate_pose(traj, 0.6) is None
     assert np.allclose(interpolate_pose(traj, 0.0), np.eye(4))
+
+
+def test_7scenes_registration_keeps_slanted_planes_smooth():
+    """A slanted plane seen by the depth camera, registered into the colour camera, must be that plane seen by
+    the colour camera: the z-buffer alone leaves a nearest-pixel saw-tooth (measured p99 10 mm here), the
+    interpolation removes it (p99 0.03 mm; bilinear depth is exact up to the 1/Z curvature within a pixel)."""
+    from planesegnet.data.rgbd import reproject_depth
+    from planesegnet.data.rgbd_7scenes import DEPTH_TO_COLOUR_T, register_depth
+
+    n = np.array([0.0, -0.8, -0.6])
+    n /= np.linalg.norm(n)
+
+    def plane_depth(k, origin_shift):
+        v, u = np.mgrid[:480, :640]
+        rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones((480, 640))], -1)
+        z = -(1.5 - n @ np.asarray(origin_shift)) / (rays @ n)  # n·X + 1.5 = 0 in a frame shifted by t
+        return np.where((z > 0) & (z < 8), z, 0).astype(np.float32)
+
+    src = plane_depth(NOMINAL_DEPTH_INTRINSICS, (0, 0, 0))
+    truth = plane_depth(COLOUR_INTRINSICS, DEPTH_TO_COLOUR_T)
+    registered = register_depth(src, NOMINAL_DEPTH_INTRINSICS, COLOUR_INTRINSICS, DEPTH_TO_COLOUR_T)
+    zbuffer = reproject_depth(src, NOMINAL_DEPTH_INTRINSICS, COLOUR_INTRINSICS, np.eye(3), np.asarray(DEPTH_TO_COLOUR_T))
+    both = (registered > 0) & (truth > 0)
+    assert both.sum() > 0.75 * (truth > 0).sum()
+    err = np.abs(registered[both] - truth[both])
+    assert np.percentile(err, 99) < 5e-4
+    assert np.percentile(np.abs(zbuffer[both] - truth[both]), 99) > 5e-3

@@ -13,10 +13,10 @@ nearest rotation; the files are up to 4e-4 off), None where the file is missing 
 
 **Registration.** 7-Scenes' depth is not registered to its colour: the colour camera sees a wider field (focal
 ~527 px against the depth camera's 585) and sits ~3 cm to the side. With ``register=True`` (default) the depth map
-is re-projected into the colour camera (z-buffered, ``reproject_depth``) with the calibration measured on this
-dataset by edge alignment (``COLOUR_INTRINSICS``, ``DEPTH_TO_COLOUR_T``; see docs/DATA.md: the mean colour
-gradient at depth edges goes from 0.18 unregistered to 0.35), and the frame's intrinsics are the colour camera's,
-so labels made from the depth fall on the colour image. The colour border that the depth camera does not see
+is re-projected into the colour camera (``register_depth``: z-buffered, then interpolated) with the calibration
+measured on this dataset by edge alignment (``COLOUR_INTRINSICS``, ``DEPTH_TO_COLOUR_T``; see docs/DATA.md: the
+mean colour gradient at depth edges goes from 0.17 unregistered to 0.34), and the frame's intrinsics are the
+colour camera's, so labels made from the depth fall on the colour image. The colour border that the depth camera does not see
 (~30 px left and right, ~25 px top and bottom) has depth 0. ``register=False`` gives the raw depth with the depth
 camera's intrinsics (the colour is then misaligned with it by up to ~30 px at the image border).
 """
@@ -56,6 +56,36 @@ def read_7scenes_depth(path: Path) -> np.ndarray:
     depth = raw.astype(np.float32) / SEVENSCENES_DEPTH_SCALE
     depth[(raw == 0) | (raw == SEVENSCENES_INVALID)] = 0.0
     return depth
+
+
+def register_depth(depth: np.ndarray, k_depth: Intrinsics, k_colour: Intrinsics, t) -> np.ndarray:
+    """Depth (H, W) metres of the depth camera -> the same surfaces seen by the colour camera (X_c = X_d + t).
+
+    A z-buffered forward warp (``reproject_depth``) finds which surface each colour pixel sees; the depth is then
+    sampled at the exact source position, bilinearly where the four depth pixels around it lie on one surface
+    (within 2 % of each other), else from the forward warp. Nearest-pixel resampling alone (a 0.9x scale) leaves
+    a periodic saw-tooth of up to half a pixel's depth change on slanted surfaces, along straight lines, which
+    the labeller's seam stage takes for grooves (measured: false cuts across table tops)."""
+    forward = reproject_depth(depth, k_depth, k_colour, np.eye(3), np.asarray(t, np.float64))
+    h, w = forward.shape
+    vc, uc = np.nonzero(forward > 0)
+    z = forward[vc, uc].astype(np.float64)
+    # X_c = X_d + t (no rotation): u_c = fx_c (X_d + tx) / Z + cx_c with X_d = (u_d - cx_d) Z / fx_d
+    ud = (uc - k_colour.cx - k_colour.fx * t[0] / z) * (k_depth.fx / k_colour.fx) + k_depth.cx
+    vd = (vc - k_colour.cy - k_colour.fy * t[1] / z) * (k_depth.fy / k_colour.fy) + k_depth.cy
+    hd, wd = depth.shape
+    x0, y0 = np.floor(ud).astype(np.int64), np.floor(vd).astype(np.int64)
+    inside = (x0 >= 0) & (y0 >= 0) & (x0 + 1 < wd) & (y0 + 1 < hd)
+    out = forward.copy()
+    vc, uc, ud, vd, x0, y0, z = vc[inside], uc[inside], ud[inside], vd[inside], x0[inside], y0[inside], z[inside]
+    q = np.stack([depth[y0, x0], depth[y0, x0 + 1], depth[y0 + 1, x0], depth[y0 + 1, x0 + 1]], 1).astype(np.float64)
+    lo, hi = q.min(1), q.max(1)
+    smooth = (lo > 0) & (hi - lo <= 0.02 * lo)
+    fx, fy = ud - x0, vd - y0
+    wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
+    # the depth along the colour ray is the depth camera's z plus t_z (0 here), so z values carry over
+    out[vc[smooth], uc[smooth]] = ((q * wts).sum(1) + t[2])[smooth]
+    return out
 
 
 def read_pose_txt(path: Path):
@@ -142,7 +172,7 @@ class SevenScenesReader(RGBDReader):
         if (k.width, k.height) != (w, h):
             raise InputError(f"{dpath}: depth is {w}x{h}, 7-Scenes frames are {k.width}x{k.height}")
         if self.register:
-            depth = reproject_depth(depth, k, COLOUR_INTRINSICS, np.eye(3), np.asarray(DEPTH_TO_COLOUR_T))
+            depth = register_depth(depth, k, COLOUR_INTRINSICS, DEPTH_TO_COLOUR_T)
             k = COLOUR_INTRINSICS
         ppath = self.root / f"{stem}.pose.txt"
         pose = read_pose_txt(ppath) if ppath.is_file() else None
