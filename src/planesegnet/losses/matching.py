@@ -125,6 +125,8 @@ def match_batch(gt_boxes: Sequence[torch.Tensor], anchors: torch.Tensor, *, pos_
     anchors_xyxy = cxcywh_to_xyxy(anchors)
     rows = [match_anchors(box_iou(boxes.to(anchors_xyxy), anchors_xyxy), pos_iou=pos_iou, neg_iou=neg_iou)
             for boxes in gt_boxes]
+    if ignore_masks is not None and len(ignore_masks) != len(rows):
+        raise ValueError(f"{len(ignore_masks)} ignore masks for {len(rows)} images")
     with_ignore = [i for i, m in enumerate(ignore_masks or ()) if m is not None and bool(m.any())]
     if with_ignore:
         # one integral image per mask, the anchors' pixel ranges computed once for the batch
