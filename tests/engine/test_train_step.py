@@ -22,26 +22,36 @@ def toy(tmp_path_factory):
     return write_toy_dataset(tmp_path_factory.mktemp("toy"), count=4, seed=5, planes=(2, 4), empty=(3,))
 
 
-def _one_plane_per_level(folder):
-    """A 128 × 96 image whose planes are the squares of one anchor of each level: at this input size the anchors
-    of P3..P7 are 4.2, 8.4, 16.8, 33.5 and 67 px wide, centred on cells of 8, 16, 32, 64 and 128 px."""
+def _one_plane_per_level(folder, net):
+    """A 128 × 96 image whose planes are the squares of one anchor of each level of ``net`` (clipped to the
+    image), at cells far apart, so that every level of the pyramid has a positive whatever the anchor sizes."""
     rng = np.random.default_rng(0)
     (folder / "rgb").mkdir(parents=True)
     write_image_atomic(folder / "rgb/0.png", rng.integers(0, 255, (96, 128, 3)).astype(np.uint8))
-    squares = [(2, 2, 6, 6), (20, 4, 28, 12), (40, 8, 56, 24), (79, 7, 113, 41), (31, 15, 98, 82)]  # x1 y1 x2 y2
-    masks = np.zeros((5, 96, 128), bool)
-    for k, (x1, y1, x2, y2) in enumerate(squares):
-        masks[k, y1:y2, x1:x2] = True
+    anchors = net.anchors(96, 128)  # (A, 4) cx, cy, w, h; level, row, column, anchor order
+    k = net.num_anchors_per_location
+    start, masks, centres = 0, [], []
+    for h, w in net.feature_sizes(96, 128):
+        square = anchors[start:start + h * w * k:k]  # the first (aspect 1) anchor of every cell of this level
+        start += h * w * k
+        far = [min(((c[:2] - q) ** 2).sum() for q in centres) if centres else 0.0 for c in square]
+        cx, cy, aw, ah = square[int(torch.tensor(far).argmax())].tolist()
+        x1, y1 = max(0, round(cx - aw / 2)), max(0, round(cy - ah / 2))
+        x2, y2 = min(128, round(cx + aw / 2)), min(96, round(cy + ah / 2))
+        mask = np.zeros((96, 128), bool)
+        mask[y1:y2, x1:x2] = True
+        masks.append(mask)
+        centres.append(torch.tensor([cx, cy]))
     write_plane_annotations(folder / "annotations.json", [{"id": 1, "file_name": "rgb/0.png", "width": 128,
-                                                          "height": 96}], [masks])
+                                                          "height": 96}], [np.stack(masks)])
     return folder
 
 
 def test_every_parameter_receives_a_gradient(toy, tmp_path):
-    data = _one_plane_per_level(tmp_path / "levels")
-    cfg = tiny_config(data, tmp_path, pretrained="imagenet")
+    cfg = tiny_config(tmp_path / "levels", tmp_path, pretrained="imagenet")
     torch.manual_seed(0)
     net = build_model(cfg.model).train()
+    data = _one_plane_per_level(tmp_path / "levels", net)
     batch = collate([PlaneDataset.from_path(data, input_size=(96, 128), min_instance_area_px=1)[0],
                      PlaneDataset.from_path(toy, input_size=(96, 128))[3]])  # + an image without planes
     anchors = net.anchors(96, 128)

@@ -366,6 +366,9 @@ class Trainer:
     def train(self) -> TrainResult:
         tc, ctx = self.tc, self.ctx
         self._last_window = {}
+        # denormal floats (tiny activations and gradients of a trained network, e.g. the bundled model as
+        # train.init) make x86 convolutions 10-30x slower; flushing them to 0 changes nothing measurable
+        torch.set_flush_denormal(True)
         if tc.deterministic:
             torch.use_deterministic_algorithms(True, warn_only=True)
             torch.backends.cudnn.benchmark = False
