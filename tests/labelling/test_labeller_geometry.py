@@ -4,7 +4,8 @@ import pytest
 
 from planesegnet.data.rgbd import Intrinsics
 from planesegnet.labelling.geometry import (DepthNoise, block_mean_2x2, eigen_batch, estimate_depth_noise,
-                                            fit_plane_irls, plane_from_moments, quadratic_curvature)
+                                            fit_plane_irls, group_by_label, plane_from_moments,
+                                            quadratic_curvature)
 from planesegnet.labelling.ndt_ransac import NDTRansacParams, compute_cells, prepare_depth
 
 # numerically sensitive: closed-form eigen-decomposition, robust fits (numpy SIMD paths); `make test` reruns
@@ -110,3 +111,33 @@ def test_block_means_of_2x2_pixels():
     expect = a[:4, :6].reshape(2, 2, 3, 2).mean((1, 3))
     assert np.allclose(block_mean_2x2(a), expect)
 
+
+
+@pytest.mark.parametrize("zero_share", [0.0, 0.3, 0.8, 1.0])
+def test_group_by_label_is_a_stable_sort(zero_share):
+    # the labeller's pixel grouping, sorting only the non-background labels when most are 0: the order must
+    # still be exactly a stable argsort (instances and their pixel order depend on it)
+    rng = np.random.default_rng(7)
+    for n_labels in (2, 50, 70000):
+        labels = np.where(rng.random(5000) < zero_share, 0, rng.integers(1, n_labels, 5000))
+        order, starts = group_by_label(labels, n_labels)
+        assert np.array_equal(order, np.argsort(labels, kind="stable"))
+        assert np.array_equal(np.diff(starts), np.bincount(labels, minlength=n_labels))
+
+
+def test_dilate_grid_of_a_stack_is_each_grid_dilated():
+    from planesegnet.labelling.ndt_ransac import _dilate_grid
+
+    rng = np.random.default_rng(8)
+    grids = rng.random((4, 6, 9)) < 0.1
+    grids[0] = False
+    grids[1, 0, 0] = grids[1, 5, 8] = True  # corners: the border is not wrapped around
+    stacked = _dilate_grid(grids)
+    for g, d in zip(grids, stacked):
+        p = np.pad(g, 1)
+        expect = np.zeros_like(g)
+        for dy in range(3):
+            for dx in range(3):
+                expect |= p[dy:dy + 6, dx:dx + 9]
+        assert np.array_equal(_dilate_grid(g), expect) and np.array_equal(d, expect)
+    assert not stacked[0].any() and stacked[1, 1, 1] and stacked[1, 4, 7]

@@ -292,11 +292,17 @@ def estimate_depth_noise(depth: np.ndarray, *, row_step: int = 2, stride: int = 
 def group_by_label(labels: np.ndarray, n_labels: int) -> tuple[np.ndarray, np.ndarray]:
     """Pixels grouped by label in one pass: labels (N,) ints in [0, n_labels) -> (order (N,), starts
     (n_labels + 1,)) with the indices of label j at order[starts[j]:starts[j + 1]], each group ascending.
-    Uses numpy's O(N) radix sort when the labels fit in 16 bits."""
+    Uses numpy's O(N) radix sort when the labels fit in 16 bits; when most labels are 0 (the background: pixels
+    of no patch, unassigned pixels), only the others are sorted, which gives the same order."""
     labels = np.asarray(labels)
-    if n_labels <= 1 << 16:
-        order = np.argsort(labels.astype(np.uint16), kind="stable")
-    else:
-        order = np.argsort(labels, kind="stable")
     sizes = np.bincount(labels, minlength=n_labels)
+
+    def stable_order(a):
+        return np.argsort(a.astype(np.uint16) if n_labels <= 1 << 16 else a, kind="stable")
+
+    if 2 * sizes[0] > len(labels):
+        rest = np.flatnonzero(labels)
+        order = np.concatenate([np.flatnonzero(labels == 0), rest[stable_order(labels[rest])]])
+    else:
+        order = stable_order(labels)
     return order, np.concatenate([[0], np.cumsum(sizes)])

@@ -199,13 +199,14 @@ def _unblocks(b: np.ndarray, c: int, gh: int, gw: int) -> np.ndarray:
 
 
 def _dilate_grid(mask: np.ndarray) -> np.ndarray:
-    """(gh, gw) bool -> 3×3 (8-neighbour) dilation."""
-    p = np.pad(mask, 1)
-    out = np.zeros_like(mask)
-    gh, gw = mask.shape
+    """(..., gh, gw) bool -> 3×3 (8-neighbour) dilation of each (gh, gw) grid."""
+    *lead, gh, gw = mask.shape
+    p = np.zeros((*lead, gh + 2, gw + 2), bool)
+    p[..., 1:-1, 1:-1] = mask
+    out = np.zeros(mask.shape, bool)
     for dy in range(3):
         for dx in range(3):
-            out |= p[dy:dy + gh, dx:dx + gw]
+            out |= p[..., dy:dy + gh, dx:dx + gw]
     return out
 
 
@@ -616,9 +617,12 @@ def fill_pixels(cells: Cells, label_img: np.ndarray, unit_plane: np.ndarray, pla
     count = np.bincount(t_cell, minlength=m)
     start = np.concatenate([[0], np.cumsum(count)[:-1]])
     todo_cells = count > 0
-    for k in (range(n_planes) if only is None else only):
-        cand = present[:, k] | (base_unit_plane == k)
-        cc = np.nonzero(_dilate_grid(cand.reshape(gh, gw)).reshape(-1) & todo_cells)[0]
+    ks = np.arange(n_planes) if only is None else np.asarray(only, np.int64)
+    # the cells each plane may fill: those around a cell that holds it, all planes in one dilation
+    cand = present[:, ks].T | (base_unit_plane[None, :] == ks[:, None])  # (len(ks), m)
+    reach = _dilate_grid(cand.reshape(-1, gh, gw)).reshape(len(ks), m) & todo_cells
+    for i, k in enumerate(ks.tolist()):
+        cc = np.flatnonzero(reach[i])
         if not len(cc):
             continue
         n_sel = count[cc]
@@ -724,7 +728,13 @@ def split_instances(label_img: np.ndarray, depth: np.ndarray, intrinsics, planes
     h, w = label_img.shape
     min_area = _min_area(h, w, params)
     rx, ry = pixel_rays(h, w, intrinsics)
-    unassigned = label_img < 0
+    # per-pixel terms of the occluder test that do not depend on the plane, once for all planes (their crops
+    # overlap); the same elementwise operations as per crop, so the same values
+    tau_img = params.pixel_distance_sigma * params.noise.sigma(depth)
+    valid, hole = depth > 0, (label_img < 0) & (depth <= 0)
+    # rays vary along one axis each (rx by column, ry by row): n·ray of a crop from one row and one column of
+    # them, still (n0·rx + n1·ry) + n2 per pixel, in the dtypes of the full-grid expression
+    rx_col, ry_row = rx[0], ry[:, 0]
     instances = []
     # pixels grouped by plane, one pass instead of one comparison per plane
     order, starts = group_by_label(label_img.reshape(-1) + 1, len(planes) + 1)
@@ -743,17 +753,19 @@ def split_instances(label_img: np.ndarray, depth: np.ndarray, intrinsics, planes
             continue
         bridge = None
         if params.bridge_occlusions:
-            zc = depth[y0:y1, x0:x1]
-            nr = plane[0] * rx[y0:y1, x0:x1] + plane[1] * ry[y0:y1, x0:x1] + plane[2]
-            resid = zc * nr + plane[3]
-            tau = params.pixel_distance_sigma * params.noise.sigma(zc)
+            box = (slice(y0, y1), slice(x0, x1))
+            zc = depth[box]
+            nr = (plane[0] * rx_col[x0:x1])[None, :] + (plane[1] * ry_row[y0:y1])[:, None]
+            nr += plane[2]
+            resid = zc * nr
+            resid += plane[3]
             # occluder: the viewing ray meets the plane (n·ray < 0) behind the observed point (residual > τ)
-            occluding = (label_img[y0:y1, x0:x1] != k) & (zc > 0) & (nr < 0) & (resid > tau)
+            occluding = (label_img[box] != k) & valid[box] & (nr < 0) & (resid > tau_img[box])
             # depth-less pixels bridge next to an occluder (its shadow / silhouette) and across gaps of a few
             # pixels (dropout lines, speckle); a wide hole is no evidence that the plane continues
             near = cv2.dilate(occluding.astype(np.uint8), _BRIDGE_KERNEL) > 0
             closed = cv2.morphologyEx(crop.astype(np.uint8), cv2.MORPH_CLOSE, _GAP_KERNEL) > 0
-            bridge = occluding | (unassigned[y0:y1, x0:x1] & (zc <= 0) & (near | closed))
+            bridge = occluding | (hole[box] & (near | closed))
         n, comp = _components(crop, bridge)
         if n <= 2:  # one component (label 1) besides the background
             instances.append((ys, xs))
