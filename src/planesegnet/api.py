@@ -154,8 +154,8 @@ class PlaneSegNet:
         """The mask-IoU head's scoring function, or None (a model without one; an ONNX file carries none)."""
         if self.cfg.post.rescore != "maskiou":
             return None
-        net = self.network if isinstance(self.network, torch.nn.Module) else getattr(self, "torch_network", None)
-        head = getattr(net, "maskiou", None)
+        head = (getattr(self.network, "maskiou", None) if isinstance(self.network, torch.nn.Module)
+                else getattr(self, "maskiou_head", None))  # an ONNX model carries it beside its graph
         if head is None:
             raise ValueError(f"{self.source or self.cfg.name}: post.rescore=maskiou needs a mask-IoU head "
                              "(model.maskiou_head=true, trained); use post.rescore=mask_mean or none")

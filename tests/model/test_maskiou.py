@@ -98,3 +98,24 @@ def test_training_only_the_maskiou_head(tmp_path):
     assert "maskiou" in meta["final_losses"]
     with pytest.raises(PlaneSegError, match="not a module"):
         Trainer(tiny_config(data, tmp_path / "c", *common, "train.freeze=[bogus]"), **QUIET).train()
+
+
+def test_an_exported_onnx_file_carries_the_head(tmp_path):
+    import numpy as np
+
+    from planesegnet import PlaneSegNet
+    from planesegnet.engine.export import export_onnx
+
+    overrides = ["model.backbone.pretrained=null", "model.input.width=96", "model.input.height=64",
+                 "model.maskiou_head=true", "model.post.rescore=maskiou"]
+    model = PlaneSegNet.from_pretrained("planesegnet_lite", overrides=overrides)
+    with torch.no_grad():
+        model.network.maskiou.fc.bias.fill_(0.7)  # something the file must carry
+    export_onnx(model, tmp_path / "m.onnx")
+    onnx_model = PlaneSegNet.from_pretrained(tmp_path / "m.onnx")
+    assert torch.equal(onnx_model.maskiou_head.fc.bias, model.network.maskiou.fc.bias)
+    rgb = np.random.default_rng(0).integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    a, b = model.predict(rgb, score_threshold=0.0), onnx_model.predict(rgb, score_threshold=0.0)
+    assert len(a) == len(b)
+    # same rescored scores from two runtimes: float32 differences of ~1e-5 (see test_onnx_export) at most
+    assert torch.allclose(a.scores, b.scores, atol=1e-4)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import base64
 import json
 import logging
 import warnings
@@ -38,6 +39,7 @@ from ..errors import ModelFileError, PlaneSegError
 from ..utils.io import atomic_path
 
 FORMAT = "planesegnet-onnx/1"
+MASKIOU_PROP = "planesegnet.maskiou"  # base64 safetensors of the mask-IoU head, when the model has one
 INPUT_NAME = "images"
 OUTPUT_NAMES = ("box_deltas", "class_logits", "coefficients", "prototypes")
 DEFAULT_OPSET = 18  # GridSample (deformable convs) needs >= 16; 18 is the dynamo exporter's native opset
@@ -128,6 +130,13 @@ def export_proto(network: nn.Module, cfg: ModelConfig, *, opset: int = DEFAULT_O
     props = {"planesegnet.format": FORMAT, "planesegnet.config": json.dumps(to_dict(cfg)),
              "planesegnet.gflop": f"{gflop:.6f}",
              "planesegnet.metadata": json.dumps({"torch": torch.__version__, **(metadata or {})})}
+    head = getattr(network, "maskiou", None)
+    if head is not None:
+        # the mask-IoU head runs after suppression, outside the graph: its few weights travel as safetensors bytes
+        from safetensors.torch import save as save_tensors
+
+        state = {k: v.detach().cpu().contiguous() for k, v in head.state_dict().items()}
+        props[MASKIOU_PROP] = base64.b64encode(save_tensors(state)).decode("ascii")
     onnx.helper.set_model_props(proto, props)
     proto.producer_name = "planesegnet"
     return proto, gflop
@@ -166,6 +175,26 @@ def _jsonable(meta: dict) -> dict:
         except (TypeError, ValueError):
             out[k] = str(v)
     return out
+
+
+def read_maskiou_head(path):
+    """The mask-IoU head stored in a PlaneSegNet .onnx file's metadata (``export_proto``), or None."""
+    import onnx
+    from safetensors.torch import load as load_tensors
+
+    from ..model.maskiou import MaskIoUHead
+
+    proto = onnx.load(str(path), load_external_data=False)
+    props = {p.key: p.value for p in proto.metadata_props}
+    if MASKIOU_PROP not in props:
+        return None
+    try:
+        state = load_tensors(base64.b64decode(props[MASKIOU_PROP]))
+        head = MaskIoUHead()
+        head.load_state_dict(state)
+    except Exception as e:  # corrupt bytes or other shapes: name the file
+        raise ModelFileError(f"{path}: the embedded mask-IoU head does not load ({type(e).__name__}: {e})") from None
+    return head.eval()
 
 
 def read_onnx_metadata(model_or_path) -> tuple[ModelConfig, float, dict]:

@@ -28,7 +28,7 @@ from ..api import PlaneSegNet
 from ..config import ModelConfig
 from ..errors import ModelFileError, PlaneSegError
 from ..model.network import NetworkOutput, PlaneSegModel, build_model
-from .export import OUTPUT_NAMES, export_config, export_proto, read_onnx_metadata
+from .export import OUTPUT_NAMES, export_config, export_proto, read_maskiou_head, read_onnx_metadata
 
 
 def session_options(threads: Optional[int] = None):
@@ -141,6 +141,7 @@ class OnnxPlaneSegNet(PlaneSegNet):
         self.device = torch.device("cpu")
         self.network = graph
         self.torch_network = torch_network
+        self.maskiou_head = getattr(torch_network, "maskiou", None)  # the mask-IoU head runs in torch
         self.trained = trained
         self.source = source
         self.metadata = metadata or {}
@@ -178,7 +179,9 @@ class OnnxPlaneSegNet(PlaneSegNet):
                                 f"input size are fixed in the graph); got {list(overrides)}")
         geometry = _geometry(new_cfg)
         graph = OnnxGraph(path, new_cfg, geometry=geometry, gflop=gflop, threads=threads, path=path)
-        return cls(graph, new_cfg, trained=bool(meta.get("trained", True)), source=str(path), metadata=meta)
+        model = cls(graph, new_cfg, trained=bool(meta.get("trained", True)), source=str(path), metadata=meta)
+        model.maskiou_head = read_maskiou_head(path)
+        return model
 
     def save(self, path, *, metadata: Optional[dict] = None) -> Path:
         if self.torch_network is None:
