@@ -99,10 +99,21 @@ def main(argv=None) -> int:
     ap.add_argument("--tile-width", type=int, default=320, help="tile width in pixels (default 320)")
     ap.add_argument("--frames", type=lambda s: [int(x) for x in s.split(",")], default=None,
                     help="image ids to show instead, comma-separated")
+    ap.add_argument("--colours", type=int, default=0, metavar="N",
+                    help="store as an N-colour palette PNG (smaller files for docs/; 0 = full colour)")
     args = ap.parse_args(argv)
     sheet = contact_sheet(args.annotations, images=args.images, count=args.count, cols=args.cols,
                           tile_width=args.tile_width, frames=args.frames)
-    write_image_atomic(args.out, sheet)
+    if args.colours:
+        from PIL import Image
+
+        from planesegnet.utils.io import atomic_path
+
+        with atomic_path(args.out) as tmp:
+            Image.fromarray(sheet).quantize(colors=args.colours, method=Image.Quantize.MEDIANCUT,
+                                            dither=Image.Dither.NONE).save(tmp, format="PNG", optimize=True)
+    else:
+        write_image_atomic(args.out, sheet)
     print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]})")
     return 0
 
