@@ -19,8 +19,11 @@ model:
     # have one, at no cost (bench/bench_anchors.py, docs/BENCHMARKS.md "Anchor coverage")
     anchor_reference: 275
   input: {width: 320, height: 240}
+  # YOLACT++'s learned mask re-scoring: mask AP50 +7.0 on the TUM hold-out and +4.5 on the synthetic validation
+  # over no re-scoring, +2.3 / +1.3 over the training-free mask_mean (docs/BENCHMARKS.md, "Real rooms")
+  maskiou_head: true
   # greedy NMS: the best box AP50, mask AP50 and mask AP of the suppression sweep on the trained lite models
   # (docs/BENCHMARKS.md); FF-NMS is one override away: model.post.nms=ff
-  post: {nms: greedy, rescore: mask_mean}
+  post: {nms: greedy, rescore: maskiou}
 train:
   batch_size: 8

@@ -18,6 +18,12 @@ from .ops.letterbox import Letterbox, letterbox_image, to_input_tensor
 from .ops.postprocess import Detections, assemble, detect
 from .structures import Planes
 
+# Flush float denormals to zero, here at import, before torch starts its worker threads: x86 threads inherit this
+# mode only when they are created, and the tiny activations of a trained network made the convolutions of the
+# bundled model 5-10x slower in threads without it (docs/BENCHMARKS.md, "Any laptop"). forward() sets it again
+# for the calling thread.
+torch.set_flush_denormal(True)
+
 ASSETS = Path(__file__).resolve().parent / "assets"
 BUNDLED_MODEL = ASSETS / "models" / "planesegnet_lite.safetensors"
 
@@ -159,7 +165,11 @@ class PlaneSegNet:
         if head is None:
             raise ValueError(f"{self.source or self.cfg.name}: post.rescore=maskiou needs a mask-IoU head "
                              "(model.maskiou_head=true, trained); use post.rescore=mask_mean or none")
-        return head.score
+
+        def score(logits, boxes):
+            with torch.inference_mode():  # predict runs outside autograd: no graph through the head
+                return head.score(logits, boxes)
+        return score
 
     # ------------------------------------------------------------------ prediction
     def predict(self, rgb: np.ndarray, *, score_threshold: Optional[float] = None, nms: Optional[str] = None,

@@ -60,7 +60,9 @@ def test_every_parameter_receives_a_gradient(toy, tmp_path):
     levels = torch.bucketize(torch.nonzero(matched[0] >= 0).squeeze(1), per_level, right=True)
     assert levels.unique().tolist() == [0, 1, 2, 3, 4]  # positives on every level of the pyramid
     out = net(batch.images)
-    losses = compute_losses(out, batch.targets, matched, anchors, proto_stride=net.proto_stride)
+    losses = compute_losses(out, batch.targets, matched, anchors, proto_stride=net.proto_stride,
+                            maskiou_head=net.maskiou)
+    assert net.maskiou is not None and "maskiou" in losses  # the lite config has the mask-IoU head
     weighted_sum(losses, loss_weights(cfg.train.loss)).backward()
     missing = [n for n, p in net.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
     assert not missing, f"parameters without gradient: {missing[:5]}"

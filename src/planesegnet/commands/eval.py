@@ -58,7 +58,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--seg-score-threshold", type=float, default=None, metavar="S",
                         help="predictions with score > S make the label map for VOI/RI/SC "
                              "(default: the model's score threshold; 0.5 for a results file)")
-    parser.add_argument("--rescore", choices=("none", "mask_mean"), default=None,
+    parser.add_argument("--rescore", choices=("none", "mask_mean", "maskiou"), default=None,
                         help="final score of a detection (default: the model's own; for ablations)")
     parser.add_argument("--nms", choices=("ff", "fast", "greedy", "none"), default=None,
                         help="suppression used by the model (default: the model's own; for ablations)")
