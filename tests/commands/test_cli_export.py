@@ -19,8 +19,11 @@ from plane_pairs import pair_planes
 # these tests with the kernels capped to AVX2 (Makefile)
 pytestmark = pytest.mark.numeric
 
+# rescore=none: the runtimes are compared on what the network computes; re-scoring re-ranks the planes after the
+# 100-detection cap, so near the cap a plane can be kept by one run only (pair_planes models the cap by class
+# score); re-scoring in both runtimes is tested in tests/model/test_maskiou.py
 TINY = ["model.backbone.pretrained=null", "model.input.width=160", "model.input.height=120",
-        "model.post.conf_threshold=0.0", "model.post.score_threshold=0.0"]
+        "model.post.conf_threshold=0.0", "model.post.score_threshold=0.0", "model.post.rescore=none"]
 
 
 @pytest.fixture(scope="module")
