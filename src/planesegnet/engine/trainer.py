@@ -198,11 +198,12 @@ class Trainer:
                           "that small are noisy (model.backbone.frozen_bn=true keeps the ImageNet ones)")
         if self.tc.init:
             self._init_from(net, self.tc.init)
+        children = dict(net.named_children())
         for name in self.tc.freeze:
-            part = getattr(net, str(name), None) if str(name) in dict(net.named_children()) else None
+            part = children.get(str(name))
             if part is None:
                 raise PlaneSegError(f"train.freeze: {name!r} is not a module of this network "
-                                    f"({', '.join(dict(net.named_children()))})")
+                                    f"({', '.join(children)})")
             for p in part.parameters():
                 p.requires_grad_(False)
         if self.tc.freeze:

@@ -63,13 +63,9 @@ def fold_batchnorms_(module: nn.Module) -> int:
     """Fold every declared conv → BatchNorm pair inside ``module`` in place; the norms become Identity.
     Returns the number of pairs folded."""
     pairs = list(conv_bn_pairs(module))
-    for parent, conv_name, bn_name in pairs:
-        fold_batchnorm_(getattr(parent, conv_name) if conv_name != "0" else parent[0],
-                        getattr(parent, bn_name) if bn_name != "1" else parent[1])
-        if bn_name == "1":
-            parent[1] = nn.Identity()
-        else:
-            setattr(parent, bn_name, nn.Identity())
+    for parent, conv_name, bn_name in pairs:  # attribute names; a Sequential's children are "0", "1", ...
+        fold_batchnorm_(getattr(parent, conv_name), getattr(parent, bn_name))
+        setattr(parent, bn_name, nn.Identity())
     return len(pairs)
 
 
