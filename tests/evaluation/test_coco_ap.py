@@ -214,3 +214,34 @@ def test_only_the_100_best_results_per_image_matter(coco):
     hit = coco.result(1, coco.rect_mask(H, W, 0, 10, 0, 10), 0.4)
     assert _evaluate(gt_dict, misses + [hit]).metrics["mask"]["AP50"] == pytest.approx(0.0)
     assert _evaluate(gt_dict, misses[:99] + [hit]).metrics["mask"]["AP50"] == pytest.approx(1.0)
+
+
+
+def test_void_pixels_leave_ignore_regions_out_of_both_masks(coco):
+    """A plane with a depth-less part (an ignore region) and an outline band (another, overlapping the label), and
+    a prediction that covers the whole plane: COCO's convention counts the depth-less part against the prediction,
+    the void convention counts the ignored pixels neither way."""
+    from pycocotools import mask as mask_utils
+
+    r = coco.rect_mask
+    plane = r(H, W, 0, 40, 0, 30)                  # 1200 px
+    no_depth = r(H, W, 0, 40, 10, 30)              # 800 px of it without depth
+    band = r(H, W, 0, 40, 8, 12)                   # an outline band, 2 px each side of the label's edge
+    label = plane & ~no_depth                      # the label: columns 0:10, 400 px
+    gt_dict = coco.dataset([(1, H, W)], [coco.annotation(1, label),
+                                         coco.annotation(1, no_depth, iscrowd=1, ignore="no_depth"),
+                                         coco.annotation(1, band, iscrowd=1, ignore="border")])
+    gt = GroundTruth(gt_dict, source="A.json")
+    # COCO: IoU 400 / 1200 = 0.33 (missed at 0.5); void: both masks are columns 0:8, IoU 1
+    results = load_results([coco.result(1, plane, 0.9)], gt, where="R.json")
+    ap = {}
+    for void in (False, True):
+        evaluator = COCOEvaluator(gt, void_pixels=void)
+        run = run_evaluation(results_samples(gt, results, image_ids=[1]), evaluator, progress=False)
+        ap[void] = run.metrics["mask"]["AP50"]
+        # the raw records (what results.json holds) keep the full predicted mask either way
+        assert float(mask_utils.area(evaluator.results[0]["segmentation"])) == 1200
+    assert ap[False] == pytest.approx(0.0)
+    assert ap[True] == pytest.approx(100.0)
+    assert int(gt.with_void_removed().planes(1).masks.sum()) == 40 * 8
+    assert int(gt.planes(1).masks.sum()) == 400  # the original is not changed by making the copy

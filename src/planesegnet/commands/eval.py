@@ -62,6 +62,10 @@ def add_arguments(parser) -> None:
                         help="final score of a detection (default: the model's own; for ablations)")
     parser.add_argument("--nms", choices=("ff", "fast", "greedy", "none"), default=None,
                         help="suppression used by the model (default: the model's own; for ablations)")
+    parser.add_argument("--void-pixels", action="store_true",
+                        help="leave the pixels of the annotation file's ignore regions (iscrowd: 1, e.g. no depth) "
+                             "out of every predicted and ground-truth mask before mask IoU (Cityscapes' void "
+                             "convention; default: COCO's, where they count against a predicted mask)")
     parser.add_argument("--runtime", choices=("torch", "onnx"), default="torch",
                         help="run the model in torch or onnxruntime (a .onnx --model always uses onnxruntime)")
     parser.add_argument("--device", default="cpu", help="torch device for the model, e.g. cuda (default cpu)")
@@ -147,7 +151,7 @@ def run(args) -> int:
 
     failures: list = []
     meta = {"annotations": str(args.annotations), "depth": None if depth_dir is None else str(depth_dir),
-            "depth_scale": depth_scale}
+            "depth_scale": depth_scale, "mask_pixels": "void_pixels" if args.void_pixels else "coco"}
     if args.results is not None:
         if args.nms is not None or args.rescore is not None:
             raise InputError("--nms and --rescore apply to a model run, not to a results file")
@@ -179,7 +183,7 @@ def run(args) -> int:
         meta.update(model=args.model or "bundled", nms=args.nms or "model default",
                     rescore=args.rescore or "model default", device=args.device)
 
-    coco_evaluator = COCOEvaluator(gt)
+    coco_evaluator = COCOEvaluator(gt, void_pixels=args.void_pixels)
     evaluator = DatasetEvaluators([coco_evaluator, SegmentationEvaluator(score_threshold=threshold,
                                                                          conventions=conventions),
                                    SpeedEvaluator()])

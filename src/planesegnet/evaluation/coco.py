@@ -186,6 +186,29 @@ class GroundTruth:
         boxes = _xywh_to_xyxy([a["bbox"] for a in anns]) if anns else np.zeros((0, 4))
         return Planes(masks=masks, boxes=boxes, scores=np.ones(len(anns), dtype=np.float32))
 
+    def void(self, image_id: int) -> Optional[np.ndarray]:
+        """(H, W) bool: the union of the image's ignore regions (``iscrowd: 1``); None where it has none."""
+        img = self._by_id[image_id]
+        crowd = [a["segmentation"] for a in self._anns[image_id] if a["iscrowd"]]
+        return _decode_masks(crowd, img.height, img.width).any(axis=0) if crowd else None
+
+    def with_void_removed(self) -> "GroundTruth":
+        """A copy whose plane masks leave out the pixels of their image's ignore regions (the void-pixel
+        convention of ``COCOEvaluator``); boxes, crowd regions and ids stay as they are."""
+        out = copy.copy(self)
+        out._anns, out._coco = {}, None
+        for img in self.images:
+            void = self.void(img.id)
+            anns = [dict(a) for a in self._anns[img.id]]
+            if void is not None:
+                for a in anns:
+                    if not a["iscrowd"]:
+                        mask = mask_utils.decode(a["segmentation"]).astype(bool) & ~void
+                        a["segmentation"] = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
+                        a["area"] = float(mask_utils.area(a["segmentation"]))
+            out._anns[img.id] = anns
+        return out
+
     def coco(self) -> COCO:
         """The pycocotools COCO object of this ground truth (built once, quietly)."""
         if self._coco is None:

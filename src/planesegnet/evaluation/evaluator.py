@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Iterator, Optional, Sequence
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from ..errors import InputError, PlaneSegError
@@ -112,14 +113,21 @@ class COCOEvaluator(DatasetEvaluator):
 
     Every candidate is scored (AP needs the low-score tail); COCOeval keeps the 100 highest per image.
     Images that were not processed are left out of the evaluation (``--limit``, failed images).
+
+    ``void_pixels=True`` scores masks with the pixels of the image's ignore regions (``iscrowd: 1``) left out of
+    both the predicted and the ground-truth masks, as Cityscapes does with its void pixels: what a label does not
+    know (no depth, fragments, outline bands) counts neither way. The default is COCO's convention, where a crowd
+    region only absorbs detections that match it and its pixels inside a predicted mask count against it.
     """
 
-    def __init__(self, ground_truth: GroundTruth):
-        self.ground_truth = ground_truth
+    def __init__(self, ground_truth: GroundTruth, *, void_pixels: bool = False):
+        self.ground_truth = ground_truth.with_void_removed() if void_pixels else ground_truth
+        self.void_pixels = void_pixels
         self.reset()
 
     def reset(self) -> None:
         self._records: list[dict] = []
+        self._scored: list[dict] = []  # what COCOeval scores: the records, or with void_pixels their void-free masks
         self._image_ids: list[int] = []
         self._candidates: dict[int, int] = {}
         self._matched: dict[str, dict[int, int]] = {}
@@ -136,6 +144,13 @@ class COCOEvaluator(DatasetEvaluator):
             raise ValueError(f"image {sample.image.id}: {len(records)} result records for {len(sample.pred)} planes")
         self._candidates[sample.image.id] = len(records)
         self._records.extend(records)
+        void = self.ground_truth.void(sample.image.id) if self.void_pixels else None
+        if void is None:
+            self._scored.extend(records)
+        else:  # the same detections, their masks without the void pixels (results files keep the full masks)
+            pred = sample.pred
+            keep = torch.as_tensor(~void, device=pred.masks.device)
+            self._scored.extend(planes_to_results(sample.image.id, replace(pred, masks=pred.masks & keep)))
 
     @property
     def results(self) -> list[dict]:
@@ -155,7 +170,7 @@ class COCOEvaluator(DatasetEvaluator):
         out = {"warnings": warnings}
         pr = {}
         for key, iou_type in (("box", "bbox"), ("mask", "segm")):
-            scores = run_cocoeval(self.ground_truth, self._records, iou_type=iou_type, image_ids=self._image_ids)
+            scores = run_cocoeval(self.ground_truth, self._scored, iou_type=iou_type, image_ids=self._image_ids)
             out[key] = scores.stats
             pr["recall"] = scores.recall
             pr[f"{key}_precision_50"] = scores.precision_50
