@@ -11,7 +11,9 @@ Sets (labels from `planeseg label --training-labels`, docs/TRAINING.md "Real dat
   scannet   the ScanNet frames of ../shared with PlaneNet's plane ground truth (not our labeller's)
   synth     the 300 synthetic validation scenes (planes >= 1 % only)
 Each set is scored by `planeseg eval --json` in a subprocess (the same code a user runs); ignore regions of the
-training labels (iscrowd) are COCO crowd regions there: detections on them count neither way.
+training labels (iscrowd) are COCO crowd regions there: detections on them count neither way. Where a set has
+ignore regions it is scored a second time with `--void-pixels` (their pixels left out of every mask, Cityscapes'
+void convention, docs/METRICS.md): the "(void)" columns.
 """
 from __future__ import annotations
 
@@ -92,9 +94,15 @@ def evaluate(model: str, annotations: Path, images: Path, extra=()) -> dict:
     return json.loads(done.stdout)
 
 
+def has_crowd(annotations: Path) -> bool:
+    return any(a.get("iscrowd") for a in json.loads(annotations.read_text())["annotations"])
+
+
 def mask_vs_box(model_path: str, annotations: Path, images: Path, *, bins=(0.01, 0.03, 0.1, 1.01)) -> dict:
     """For every ground-truth plane (>= 1 %, not crowd) whose best detection (any score) has box IoU >= 0.5: the
-    mask IoU of that detection and of its box filled, median per plane-size bin."""
+    mask IoU of that detection and of its box filled, the mask's precision and recall (medians per plane-size bin),
+    and where its wrong pixels fall, as mean shares of the predicted mask: on another labelled plane, in an ignore
+    region (iscrowd: no depth, fragments, outline bands) or on unlabelled pixels."""
     import torch
     from PIL import Image
     from pycocotools import mask as mask_utils
@@ -105,9 +113,9 @@ def mask_vs_box(model_path: str, annotations: Path, images: Path, *, bins=(0.01,
     model = PlaneSegNet.from_pretrained(model_path)
     data = json.loads(annotations.read_text())
     by_image: dict = {}
+    crowd: dict = {}
     for a in data["annotations"]:
-        if not a.get("iscrowd"):
-            by_image.setdefault(a["image_id"], []).append(a)
+        (crowd if a.get("iscrowd") else by_image).setdefault(a["image_id"], []).append(a)
     rows = []
     for im in data["images"]:
         gts = by_image.get(im["id"], [])
@@ -118,6 +126,10 @@ def mask_vs_box(model_path: str, annotations: Path, images: Path, *, bins=(0.01,
         if len(planes) == 0:
             continue
         gt_masks = np.stack([mask_utils.decode(a["segmentation"]).astype(bool) for a in gts])
+        labelled = gt_masks.any(axis=0)
+        ignored = np.zeros_like(labelled)
+        for a in crowd.get(im["id"], []):
+            ignored |= mask_utils.decode(a["segmentation"]).astype(bool)
         gt_boxes = torch.tensor([[a["bbox"][0], a["bbox"][1], a["bbox"][0] + a["bbox"][2],
                                   a["bbox"][1] + a["bbox"][3]] for a in gts], dtype=torch.float32)
         ious = box_iou(gt_boxes, planes.boxes.float())  # (G, N)
@@ -134,15 +146,22 @@ def mask_vs_box(model_path: str, annotations: Path, images: Path, *, bins=(0.01,
             def iou(m):
                 return float((m & gt).sum()) / max(float((m | gt).sum()), 1.0)
 
-            rows.append((gt.mean(), iou(pred), iou(filled)))
-    out = {}
-    for lo, hi in zip(bins[:-1], bins[1:]):
-        sel = [r for r in rows if lo <= r[0] < hi]
-        key = f"{100 * lo:g}-{100 * min(hi, 1):g} %"
-        out[key] = {"n": len(sel), "mask_iou": float(np.median([r[1] for r in sel])) if sel else None,
-                    "box_fill_iou": float(np.median([r[2] for r in sel])) if sel else None}
-    out["all"] = {"n": len(rows), "mask_iou": float(np.median([r[1] for r in rows])) if rows else None,
-                  "box_fill_iou": float(np.median([r[2] for r in rows])) if rows else None}
+            size = max(float(pred.sum()), 1.0)
+            wrong = pred & ~gt
+            rows.append((gt.mean(), iou(pred), iou(filled), float((pred & gt).sum()) / size,
+                         float((pred & gt).sum()) / max(float(gt.sum()), 1.0),
+                         float((wrong & labelled).sum()) / size, float((wrong & ignored & ~labelled).sum()) / size,
+                         float((wrong & ~ignored & ~labelled).sum()) / size))
+
+    def summary(sel):
+        med = (lambda k: float(np.median([r[k] for r in sel])) if sel else None)
+        mean = (lambda k: float(np.mean([r[k] for r in sel])) if sel else None)
+        return {"n": len(sel), "mask_iou": med(1), "box_fill_iou": med(2), "precision": med(3), "recall": med(4),
+                "wrong_other_plane": mean(5), "wrong_ignore": mean(6), "wrong_unlabelled": mean(7)}
+
+    out = {f"{100 * lo:g}-{100 * min(hi, 1):g} %": summary([r for r in rows if lo <= r[0] < hi])
+           for lo, hi in zip(bins[:-1], bins[1:])}
+    out["all"] = summary(rows)
     return out
 
 
@@ -161,26 +180,36 @@ def main(argv=None) -> int:
     for set_name, planes, ann, root in sets(args.sets.split(","), scratch):
         for name, path in models:
             r = evaluate(path, ann, root, extra)
+            # the void convention (docs/METRICS.md) where the labels have ignore regions; the same numbers elsewhere
+            v = evaluate(path, ann, root, (*extra, "--void-pixels")) if has_crowd(ann) else r
             sc, voi = r["SC"], r["VOI"]
             conv = next(iter(sc))
             results.setdefault(f"{set_name} | {planes}", {})[name] = r
+            results.setdefault(f"{set_name} | {planes} | void pixels", {})[name] = v
             table.append(f"| {set_name} | {planes} | {name} | {r['images']} | {r['box_AP50']:.1f} | "
-                         f"{r['mask_AP50']:.1f} | {r['mask_AP']:.1f} | {sc[conv]:.3f} | {voi[conv]:.3f} |")
+                         f"{r['mask_AP50']:.1f} | {r['mask_AP']:.1f} | {v['mask_AP50']:.1f} | {v['mask_AP']:.1f} | "
+                         f"{sc[conv]:.3f} | {voi[conv]:.3f} |")
             print(table[-1], flush=True)
-    print("\n| set | planes | model | images | box AP50 | mask AP50 | mask AP | SC | VOI |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("\n| set | planes | model | images | box AP50 | mask AP50 | mask AP | mask AP50 (void) | mask AP (void) "
+          "| SC | VOI |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(table))
     if not args.no_analysis:
-        print("\nmask IoU of detections whose box is right (box IoU >= 0.5), median, vs filling that box:")
+        print("\ndetections whose box is right (box IoU >= 0.5): mask IoU vs filling the box, precision, recall "
+          "(medians), where the wrong pixels fall (mean share of the mask):")
         for set_name, planes, ann, root in sets(args.sets.split(","), scratch):
             if planes != ">= 1 %":
                 continue
             for name, path in models:
                 a = mask_vs_box(path, ann, root)
                 results.setdefault("mask_vs_box", {}).setdefault(set_name, {})[name] = a
-                cells = "  ".join(f"{k}: n {v['n']}, mask {v['mask_iou'] or 0:.2f} / box {v['box_fill_iou'] or 0:.2f}"
-                                  for k, v in a.items())
-                print(f"{set_name:24s} {name:6s} {cells}", flush=True)
+                for k, v in a.items():
+                    if not v["n"]:
+                        continue
+                    print(f"{set_name:24s} {name:6s} {k:9s} n {v['n']:4d}  mask IoU {v['mask_iou']:.2f} / box "
+                          f"{v['box_fill_iou']:.2f}  precision {v['precision']:.2f} recall {v['recall']:.2f}  wrong "
+                          f"pixels: other plane {v['wrong_other_plane']:.2f}, ignore {v['wrong_ignore']:.2f}, "
+                          f"unlabelled {v['wrong_unlabelled']:.2f}", flush=True)
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         (Path(args.out) / "results.json").write_text(json.dumps(results, indent=1))
