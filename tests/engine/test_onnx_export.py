@@ -223,6 +223,42 @@ def test_same_interface_and_planes_as_torch(lite):
     assert "OnnxPlaneSegNet" in repr(onnx_model)
 
 
+def test_onnx_preprocess_is_the_torch_input_bit_for_bit(lite):
+    """OnnxPlaneSegNet.preprocess writes the dense NCHW array onnxruntime reads: same values as the torch
+    runtime's channels_last input (a table look-up of the same float32 arithmetic: exact, no tolerance)."""
+    torch_model, onnx_model = lite
+    images = [scene(75, 130, 8), scene(120, 160, 3), scene(200, 90, 5)]  # padded below, exact fit, padded right
+    x_torch, lbs_torch = torch_model.preprocess(images)
+    x_onnx, lbs_onnx = onnx_model.preprocess(images)
+    assert lbs_onnx == lbs_torch and x_onnx.is_contiguous() and x_onnx.dtype == torch.float32
+    assert torch.equal(x_onnx, x_torch)
+
+
+def test_mask_iou_head_in_onnxruntime_scores_as_in_torch():
+    """OnnxMaskScorer (the head's convs in onnxruntime) against MaskIoUHead.score on the same logits. Scores are
+    sigmoids in [0, 1] of three small convolutions (<= 9·32 = 288 products per sum) and a 66-input linear layer:
+    float32 summation-order differences between oneDNN and MLAS kernels (any ISA) are ~1e-6 at most; 1e-5 bounds
+    them, while any wrong weight, stride or padding changes scores by ~1e-2."""
+    from planesegnet.engine.onnx_runtime import OnnxMaskScorer
+    from planesegnet.model.maskiou import MaskIoUHead
+
+    torch.manual_seed(0)
+    head = MaskIoUHead().eval()
+    with torch.no_grad():
+        for p in head.parameters():
+            p.mul_(3.0)  # livelier than the initialisation: scores spread over (0, 1)
+    logits = torch.randn(9, 30, 40) * 4
+    boxes = torch.tensor([[0, 0, 40, 30], [3, 4, 20, 25], [10.5, 2.25, 39, 9], [0, 0, 1, 1], [5, 5, 6, 29],
+                          [20, 10, 40, 30], [1, 1, 38, 3], [7, 7, 9, 9], [0, 15, 40, 16]], dtype=torch.float32)
+    scorer = OnnxMaskScorer(head)
+    with torch.inference_mode():
+        expected = head.score(logits, boxes)
+    got = scorer(logits, boxes)
+    assert got.shape == (9,) and float(expected.max() - expected.min()) > 0.1
+    assert torch.allclose(got, expected, rtol=0, atol=1e-5), (got - expected).abs().max()
+    assert scorer(logits[:0], boxes[:0]).shape == (0,)
+
+
 def test_session_does_not_spin_and_uses_the_cores():
     so = session_options(3)
     assert so.intra_op_num_threads == 3 and so.inter_op_num_threads == 1

@@ -2,9 +2,10 @@
 
 OnnxPlaneSegNet is a PlaneSegNet whose ``network`` is an ``OnnxGraph``: the exported network (fixed input size,
 outputs box_deltas, class_logits, coefficients, prototypes) run by an onnxruntime InferenceSession, returning the
-same ``NetworkOutput`` of torch tensors as the torch network. Pre-processing (letterboxing, normalisation) and
-post-processing (FF-NMS, mask assembly, upsampling) are the torch runtime's own code, so both runtimes give the
-same planes up to float rounding. See planesegnet.engine.export for why post-processing stays outside the graph.
+same ``NetworkOutput`` of torch tensors as the torch network. Pre-processing gives the torch runtime's input
+values bit for bit, written straight into the NCHW array the session reads (``OnnxPlaneSegNet.preprocess``);
+post-processing (suppression, mask assembly, upsampling) is the torch runtime's own code, so both runtimes give
+the same planes up to float rounding. See planesegnet.engine.export for why post-processing stays outside the graph.
 
     model = PlaneSegNet.from_pretrained("model.safetensors", runtime="onnx")   # exports in memory (seconds)
     model = OnnxPlaneSegNet.from_file("model.onnx")                          # a `planeseg export` file
@@ -24,10 +25,11 @@ from typing import Optional, Sequence, Union
 import numpy as np
 import torch
 
-from ..api import PlaneSegNet
+from ..api import PlaneSegNet, _check_rgb
 from ..config import ModelConfig
 from ..errors import ModelFileError, PlaneSegError
 from ..model.network import NetworkOutput, PlaneSegModel, build_model
+from ..ops.letterbox import Letterbox, letterbox_resize, normalisation_lut, normalise_into
 from .export import OUTPUT_NAMES, export_config, export_proto, read_maskiou_head, read_onnx_metadata
 
 
@@ -120,6 +122,66 @@ class OnnxGraph:
         return self
 
 
+def maskiou_graph(head) -> bytes:
+    """The mask-IoU head (model/maskiou.py: 3×3 convs with ReLU, global max pool, linear on the pooled features
+    and the two box features, sigmoid) as a small ONNX graph: masks (n, 1, S, S), box_features (n, 2) -> iou
+    (n, 1). Built from the head's weights with onnx.helper (no tracing: milliseconds). onnxruntime runs it in
+    ~0.2 ms for a frame's detections where torch's dispatch of the same tiny convolutions takes ~0.6 ms."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    layers = list(head.convs)
+    if len(layers) % 2 or not all(isinstance(c, torch.nn.Conv2d) and isinstance(r, torch.nn.ReLU)
+                                  for c, r in zip(layers[0::2], layers[1::2])):
+        raise PlaneSegError(f"mask-IoU head: expected Conv2d/ReLU pairs, got {[type(m).__name__ for m in layers]}")
+    inits, nodes, x = [], [], "masks"
+    for i, conv in enumerate(layers[0::2]):
+        inits += [numpy_helper.from_array(conv.weight.detach().float().cpu().numpy(), f"w{i}"),
+                  numpy_helper.from_array(conv.bias.detach().float().cpu().numpy(), f"b{i}")]
+        nodes += [helper.make_node("Conv", [x, f"w{i}", f"b{i}"], [f"conv{i}"], kernel_shape=list(conv.kernel_size),
+                                   strides=list(conv.stride), pads=[*conv.padding, *conv.padding]),
+                  helper.make_node("Relu", [f"conv{i}"], [f"relu{i}"])]
+        x = f"relu{i}"
+    inits += [numpy_helper.from_array(head.fc.weight.detach().float().cpu().numpy(), "fc_w"),
+              numpy_helper.from_array(head.fc.bias.detach().float().cpu().numpy(), "fc_b")]
+    nodes += [helper.make_node("ReduceMax", [x], ["pooled"], axes=[2, 3], keepdims=0),
+              helper.make_node("Concat", ["pooled", "box_features"], ["features"], axis=1),
+              helper.make_node("Gemm", ["features", "fc_w", "fc_b"], ["linear"], transB=1),
+              helper.make_node("Sigmoid", ["linear"], ["iou"])]
+    s = head.size
+    graph = helper.make_graph(nodes, "maskiou", [
+        helper.make_tensor_value_info("masks", TensorProto.FLOAT, ["n", 1, s, s]),
+        helper.make_tensor_value_info("box_features", TensorProto.FLOAT, ["n", 2])],
+        [helper.make_tensor_value_info("iou", TensorProto.FLOAT, ["n", 1])], inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])  # ReduceMax axes: attribute
+    onnx.checker.check_model(model)
+    return model.SerializeToString()
+
+
+class OnnxMaskScorer:
+    """``MaskIoUHead.score`` with the head's convolutions in onnxruntime (one thread: it is ~0.2 ms of work) and
+    the resampling in torch, as in the head itself; same scores up to float rounding (~1e-7)."""
+
+    def __init__(self, head):
+        import onnxruntime as ort
+
+        self.head = head
+        self.session = ort.InferenceSession(maskiou_graph(head), session_options(1),
+                                            providers=["CPUExecutionProvider"])
+
+    def __call__(self, logits: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
+        from ..model.maskiou import box_shape_features, crop_resample
+
+        probs = torch.sigmoid(logits.float())
+        if probs.shape[0] == 0:
+            return probs.new_zeros((0,))
+        masks = crop_resample(probs, boxes.float(), size=self.head.size)
+        features = box_shape_features(boxes.float(), probs.shape[1:])
+        iou = self.session.run(None, {"masks": masks.contiguous().numpy(),
+                                      "box_features": features.contiguous().numpy()})[0]
+        return torch.from_numpy(iou[:, 0])
+
+
 def _geometry(cfg: ModelConfig) -> PlaneSegModel:
     """A weightless network of ``cfg`` (meta device) for anchors, prototype stride and FLOP counting."""
     cfg = dc_replace(cfg, backbone=dc_replace(cfg.backbone, pretrained=None))
@@ -133,6 +195,7 @@ class OnnxPlaneSegNet(PlaneSegNet):
     exported from (None when loaded from a .onnx file); ``onnx_path`` the file (None when exported in memory)."""
 
     runtime = "onnx"
+    _scorer: Optional["OnnxMaskScorer"] = None
 
     def __init__(self, graph: OnnxGraph, cfg: ModelConfig, *, trained: bool = True, source: str = "",
                  metadata: Optional[dict] = None, torch_network: Optional[PlaneSegModel] = None):
@@ -145,6 +208,30 @@ class OnnxPlaneSegNet(PlaneSegNet):
         self.trained = trained
         self.source = source
         self.metadata = metadata or {}
+
+    def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[Letterbox]]:
+        """PlaneSegNet.preprocess (same values, bit for bit) straight into the dense NCHW float32 array that
+        onnxruntime reads: resize, then one look-up per pixel into the zeroed input; no padded uint8 copy, no
+        channels_last -> NCHW copy."""
+        h, w = self.input_size
+        out = np.zeros((len(images), 3, h, w), dtype=np.float32)
+        lut = normalisation_lut(self.cfg.input.mean, self.cfg.input.std)
+        lbs = []
+        for i, rgb in enumerate(images):
+            _check_rgb(rgb)
+            resized, lb = letterbox_resize(rgb, h, w)
+            normalise_into(out[i], resized, lb, lut, layout="nchw")
+            lbs.append(lb)
+        return torch.from_numpy(out), lbs
+
+    def _mask_scorer(self):
+        """PlaneSegNet._mask_scorer with the mask-IoU head in onnxruntime (``OnnxMaskScorer``, built once per
+        head); ``maskiou_head`` stays the torch module."""
+        if self.cfg.post.rescore != "maskiou" or self.maskiou_head is None:
+            return super()._mask_scorer()  # None, or the error that names the missing head
+        if self._scorer is None or self._scorer.head is not self.maskiou_head:
+            self._scorer = OnnxMaskScorer(self.maskiou_head)
+        return self._scorer
 
     @property
     def onnx_path(self) -> Optional[Path]:

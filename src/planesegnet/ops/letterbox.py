@@ -48,27 +48,62 @@ class Letterbox:
         return boxes * scale
 
 
-def letterbox_image(rgb: np.ndarray, input_height: int, input_width: int) -> tuple[np.ndarray, Letterbox]:
-    """(H, W, 3) uint8 -> (input_height, input_width, 3) uint8 and the Letterbox; padding is left black here and
-    becomes zero after normalisation in ``to_input_tensor`` (it is filled with the mean colour)."""
+def letterbox_resize(rgb: np.ndarray, input_height: int, input_width: int) -> tuple[np.ndarray, Letterbox]:
+    """(H, W, 3) uint8 -> the image resized to (resized_height, resized_width, 3) uint8 (no padding; ``rgb``
+    itself when no resizing is needed) and the Letterbox."""
     h, w = rgb.shape[:2]
     lb = Letterbox.fit(h, w, input_height, input_width)
     if (lb.resized_height, lb.resized_width) == (h, w):
-        resized = rgb
-    else:
-        shrink = lb.resized_width < w
-        resized = cv2.resize(rgb, (lb.resized_width, lb.resized_height),
-                             interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        return rgb, lb
+    shrink = lb.resized_width < w
+    resized = cv2.resize(rgb, (lb.resized_width, lb.resized_height),
+                         interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    return resized, lb
+
+
+def letterbox_image(rgb: np.ndarray, input_height: int, input_width: int) -> tuple[np.ndarray, Letterbox]:
+    """(H, W, 3) uint8 -> (input_height, input_width, 3) uint8 and the Letterbox; padding is left black here and
+    becomes zero after normalisation in ``to_input_tensor`` (it is filled with the mean colour)."""
+    resized, lb = letterbox_resize(rgb, input_height, input_width)
     out = np.zeros((input_height, input_width, 3), dtype=np.uint8)
     out[:lb.resized_height, :lb.resized_width] = resized
     return out, lb
 
 
-def to_input_tensor(images: np.ndarray, lbs, mean, std) -> torch.Tensor:
-    """(B, H, W, 3) uint8 letterboxed -> (B, 3, H, W) float normalised; the padding is set to exactly 0 (mean)."""
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float()
-    x = (x - torch.tensor(mean).view(1, 3, 1, 1)) / torch.tensor(std).view(1, 3, 1, 1)
+def normalisation_lut(mean, std) -> np.ndarray:
+    """(1, 256, 3) float32: entry [0, v, c] = (v - mean[c]) / std[c], computed in float32 exactly as torch computes
+    ``(x.float() - mean) / std`` (one correctly rounded subtraction and division), so a look-up gives the same
+    bits as the arithmetic."""
+    v = np.arange(256, dtype=np.float32)[:, None]
+    return ((v - np.asarray(mean, dtype=np.float32)) / np.asarray(std, dtype=np.float32)).reshape(1, 256, 3)
+
+
+def normalise_into(out: np.ndarray, image: np.ndarray, lb: Letterbox, lut: np.ndarray, *, layout: str) -> None:
+    """Write the normalised resized region of one letterboxed uint8 ``image`` (Hin, Win, 3) into ``out`` (zeros:
+    the padding stays exactly 0 = the mean colour): ``out`` is (Hin, Win, 3) for layout "nhwc", (3, Hin, Win)
+    for "nchw". One cv2.LUT pass over the pixels (~4x cheaper than float arithmetic on the whole input)."""
+    rh, rw = lb.resized_height, lb.resized_width
+    values = cv2.LUT(np.ascontiguousarray(image[:rh, :rw]), lut)  # (rh, rw, 3) float32
+    if layout == "nhwc":
+        out[:rh, :rw] = values
+    else:
+        out[:, :rh, :rw] = values.transpose(2, 0, 1)
+
+
+def to_input_tensor(images: np.ndarray, lbs, mean, std, *, channels_last: bool = True) -> torch.Tensor:
+    """(B, H, W, 3) uint8 letterboxed -> (B, 3, H, W) float normalised; the padding is set to exactly 0 (mean).
+
+    channels_last (the torch runtime's layout) is a view of an NHWC array, no copy; channels_last=False gives a
+    dense NCHW tensor (what onnxruntime reads). Same values either way, bit for bit those of
+    ``(x.float() - mean) / std`` (``normalisation_lut``)."""
+    b, h, w, _ = images.shape
+    lut = normalisation_lut(mean, std)
+    if channels_last:
+        out = np.zeros((b, h, w, 3), dtype=np.float32)
+        for i, lb in enumerate(lbs):
+            normalise_into(out[i], images[i], lb, lut, layout="nhwc")
+        return torch.from_numpy(out).permute(0, 3, 1, 2)  # strides of channels_last
+    out = np.zeros((b, 3, h, w), dtype=np.float32)
     for i, lb in enumerate(lbs):
-        x[i, :, lb.resized_height:, :] = 0
-        x[i, :, :, lb.resized_width:] = 0
-    return x.contiguous(memory_format=torch.channels_last)
+        normalise_into(out[i], images[i], lb, lut, layout="nchw")
+    return torch.from_numpy(out)

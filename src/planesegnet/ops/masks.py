@@ -97,7 +97,7 @@ def paste_masks(mask_logits: torch.Tensor, boxes: torch.Tensor, *, image_size: t
                             [0.0, step_y, (y1 + 0.5) * step_y - 0.5]], dtype=np.float64)
         crop = cv2.warpAffine(logits[i], inverse, (x2 - x1, y2 - y1),
                               flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-        out[i, y1:y2, x1:x2] = crop > cut
+        np.greater(crop, cut, out=out[i, y1:y2, x1:x2])  # straight into the mask: no temporary bool crop
     return torch.from_numpy(out)
 
 

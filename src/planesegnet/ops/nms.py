@@ -5,6 +5,7 @@ descending score order. Only the ``top_k`` highest-scoring candidates are consid
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -84,11 +85,11 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, *, iou_threshold: float = 0.5
     _check(boxes, scores)
     order = _top_k(scores, top_k)
     iou = box_iou(boxes[order], boxes[order])
-    n = order.numel()
-    suppressed = torch.zeros(n, dtype=torch.bool)
-    over = (iou > iou_threshold).cpu()
+    # the sequential part in numpy: one torch op per candidate costs ~5 us of dispatch, a numpy op ~1 us
+    over = (iou > iou_threshold).cpu().numpy()
+    suppressed = np.zeros(order.numel(), dtype=bool)
     keep = []
-    for i in range(n):
+    for i in range(order.numel()):
         if suppressed[i]:
             continue
         keep.append(i)
