@@ -1,7 +1,8 @@
 """The SLAM core: ``PlanarSLAM.register_frame(frame)`` takes one RGB-D frame and returns its pose and its plane
 labels with map-consistent ids. No file IO here (slam/pipeline.py does that).
 
-Per frame: features and depth maps -> pose against the current keyframe (RANSAC PnP, then ICP refinement) ->
+Per frame: ``prepare`` (features, depth maps, plane observations: nothing of the map, so a pipeline may run it
+ahead in another thread), then pose against the current keyframe (RANSAC PnP, then ICP refinement) ->
 plane observations -> association with the map -> on a keyframe, new graph variables and factors and an iSAM2
 update. A frame that cannot be tracked (no image, no depth, too few inliers) gets no pose; the tracker first
 tries the recent keyframes (relocalisation), and after ``reinit_after_lost`` lost frames in a row it starts a new
@@ -9,6 +10,7 @@ keyframe at the last known pose, tied to the old graph only by a loose prior, an
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -60,6 +62,19 @@ class FrameResult:
         return self.pose is not None
 
 
+@dataclass
+class PreparedFrame:
+    """``PlanarSLAM.prepare``'s result: status None (usable) or 'no image' / 'no depth'; features, depth maps and
+    plane observations; planes_s the seconds the plane source took."""
+
+    frame: object
+    status: Optional[str] = None
+    features: object = None
+    maps: object = None
+    observations: list = field(default_factory=list)
+    planes_s: float = 0.0
+
+
 @dataclass(eq=False)
 class Keyframe:
     id: int
@@ -86,18 +101,33 @@ class PlanarSLAM:
         self._last_inliers = 0
 
     # ------------------------------------------------------------------ the core
-    def register_frame(self, frame, index: int) -> FrameResult:
+    def prepare(self, frame) -> PreparedFrame:
+        """The work on one frame that needs nothing of the map: image checks, ORB features, depth maps and plane
+        observations. A pure function of the frame, so a pipeline can run it ahead in another thread (one at a
+        time: the feature detector and the plane source are not shared between threads)."""
         p = self.params
-        h, w = frame.depth.shape
         if frame.rgb is None or float(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY).std()) < p.min_image_std:
-            return self._lost(index, "no image")
+            return PreparedFrame(frame, "no image")
         if (frame.depth > 0).mean() < p.min_depth_fraction:
-            return self._lost(index, "no depth")
+            return PreparedFrame(frame, "no depth")
         K = frame.intrinsics
-        features = self.tracker.extract(frame.rgb, frame.depth, K)
-        maps = depth_maps(frame.depth, K, p.refine)
+        t0 = time.perf_counter()
+        observations = self.planes(frame)
+        t1 = time.perf_counter()
+        return PreparedFrame(frame, None, self.tracker.extract(frame.rgb, frame.depth, K),
+                             depth_maps(frame.depth, K, p.refine), observations, t1 - t0)
+
+    def register_frame(self, frame, index: int, prepared: PreparedFrame | None = None) -> FrameResult:
+        """Pose and map-consistent plane labels of one frame; ``prepared`` = ``prepare(frame)`` if done already."""
+        p = self.params
+        prepared = prepared if prepared is not None else self.prepare(frame)
+        if prepared.status is not None:
+            return self._lost(index, prepared.status)
+        h, w = frame.depth.shape
+        K = frame.intrinsics
+        features, maps, observations = prepared.features, prepared.maps, prepared.observations
         if self.current is None:
-            return self._initialise(frame, index, features, maps)
+            return self._initialise(frame, index, features, maps, observations)
         status = "tracked"
         motion = self._track(self.current, features, maps, K, w)
         if motion is None:
@@ -116,7 +146,6 @@ class PlanarSLAM:
         self.lost_in_a_row = 0
         kf = self.current
         pose = kf.pose @ T_kf_cur
-        observations = self.planes(frame)
         matches = associate(observations, self.map.planes, pose, frame.depth, K, p.association)
         if self._is_keyframe(T_kf_cur, inliers, kf, observations, matches, h * w):
             new = self._add_keyframe(index, features, maps, pose, [(kf, T_kf_cur, odo_cov)], K, w)
@@ -147,11 +176,10 @@ class PlanarSLAM:
         self.lost_in_a_row += 1
         return FrameResult(index, status)
 
-    def _initialise(self, frame, index, features, maps) -> FrameResult:
+    def _initialise(self, frame, index, features, maps, observations) -> FrameResult:
         first = not self.keyframes
         kf = self._add_keyframe(index, features, maps, self.last_pose, [], frame.intrinsics, frame.depth.shape[1],
                                 prior="fixed" if first else "loose")
-        observations = self.planes(frame)
         matches = [None] * len(observations) if first else \
             associate(observations, self.map.planes, kf.pose, frame.depth, frame.intrinsics, self.params.association)
         matches = self._add_plane_factors(kf, observations, matches)

@@ -64,11 +64,12 @@ def voxel_downsample(points: np.ndarray, colours: np.ndarray, voxel_m: float) ->
     if len(points) == 0:
         return points.reshape(0, 3), colours.reshape(0, 3)
     keys = np.floor(points / voxel_m).astype(np.int64)
-    _, inverse_idx, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inverse_idx = inverse_idx.reshape(-1)
+    keys -= keys.min(0)
+    span = keys.max(0) + 1
+    # one int64 per voxel, ordered like the (x, y, z) rows (np.unique(axis=0) on rows is ~10x slower)
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, inverse_idx, counts = np.unique(flat, return_inverse=True, return_counts=True)
     m = len(counts)
-    out_p = np.zeros((m, 3))
-    out_c = np.zeros((m, 3))
-    np.add.at(out_p, inverse_idx, points)
-    np.add.at(out_c, inverse_idx, colours.astype(np.float64))
+    out_p = np.stack([np.bincount(inverse_idx, points[:, k], m) for k in range(3)], 1)
+    out_c = np.stack([np.bincount(inverse_idx, colours[:, k].astype(np.float64), m) for k in range(3)], 1)
     return out_p / counts[:, None], np.clip(out_c / counts[:, None] + 0.5, 0, 255).astype(np.uint8)

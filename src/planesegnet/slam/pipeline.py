@@ -2,6 +2,12 @@
 
     SlamPipeline(reader, out_dir, planes=plane_source("labeller"), gt=None).run() -> report dict
 
+Frames are read and prepared (features, depth maps, plane observations) one or two ahead in a worker thread and
+label PNGs written in another, while the caller's thread registers frames in order. ``report["fps"]`` is the
+whole loop's frames per second; ``report["fps_slam"]`` counts only the SLAM part (features, depth maps and
+``register_frame``: tracking, association, back end, map), not reading, the plane source or PNG writing;
+``report["timing_s"]`` has each stage's seconds.
+
 Outputs (DESIGN.md "SLAM output"): trajectory.txt (TUM, camera-to-world), map.ply (points coloured by map
 plane, non-planar points grey), planes.json, labels/<stem>.png (uint16 map ids), report.json (+ trajectory.png
 and map.png; ATE/RPE by evo where there is ground truth).
@@ -10,6 +16,8 @@ from __future__ import annotations
 
 import re
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +47,7 @@ def frame_timestamp(frame, index: int) -> float:
 
 class SlamPipeline:
     def __init__(self, reader, out_dir, *, planes=None, params: SlamParams | None = None, gt=None,
-                 progress: bool = True, visualizer=None, limit: int | None = None):
+                 progress: bool = True, visualizer=None, limit: int | None = None, prefetch: int = 2):
         self.reader = reader
         self.out = Path(out_dir)
         self.slam = PlanarSLAM(planes, params)
@@ -53,6 +61,11 @@ class SlamPipeline:
         self.statuses: list[str] = []
         self.reader_gt: dict[int, np.ndarray] = {}
         self.seconds = 0.0
+        self.prefetch = prefetch
+        # seconds per stage, summed over frames, each in its own thread: read, planes (the plane source), features
+        # (ORB + depth maps), slam (register_frame: tracking, association, back end, map), write (label PNGs),
+        # wait (the registering thread waiting for the worker)
+        self.timing = dict.fromkeys(("read", "planes", "features", "slam", "write", "wait"), 0.0)
 
     # ------------------------------------------------------------------ steps
     def run(self) -> dict:
@@ -68,29 +81,65 @@ class SlamPipeline:
         write_json_atomic(self.out / "report.json", report, indent=2)
         return report
 
+    def _load(self, i: int):
+        """Worker-thread part of frame i: read it and ``PlanarSLAM.prepare`` it (features, depth maps, planes)."""
+        t0 = time.perf_counter()
+        frame = self.reader[i]
+        t1 = time.perf_counter()
+        prepared = self.slam.prepare(frame)
+        return frame, prepared, t1 - t0, time.perf_counter() - t1
+
     def _run_pipeline(self) -> None:
+        """Three threads: a worker reads and prepares the next ``prefetch`` frames, the caller's thread registers
+        them in order (the map's part), a writer saves the label PNGs. Frames are registered in order, so the
+        result is the same as a one-thread loop."""
         bar = tqdm(total=self.n, desc=f"slam ({self.planes_kind})", unit="frame", disable=not self.progress)
+        timing = self.timing
         start = time.perf_counter()
-        try:
-            for i in range(self.n):
-                frame = self.reader[i]
-                result = self.slam.register_frame(frame, i)
-                self.names.append(frame.name)
-                self.timestamps.append(frame_timestamp(frame, i))
-                self.statuses.append(result.status)
-                if frame.pose is not None:
-                    self.reader_gt[i] = frame.pose
-                if result.labels is not None:
-                    write_image_atomic(self.out / "labels" / f"{frame.name}.png", result.labels, compress_level=1)
-                self.visualizer.update(frame, result)
-                bar.update(1)
-                elapsed = time.perf_counter() - start
-                bar.set_postfix(fps=f"{(i + 1) / elapsed:.1f}", planes=len(self.slam.map.planes),
-                                kf=len(self.slam.keyframes), refresh=False)
-        finally:
-            self.seconds = time.perf_counter() - start
-            bar.close()
-            self.visualizer.close()
+        with ThreadPoolExecutor(1, thread_name_prefix="slam-prepare") as worker, \
+                ThreadPoolExecutor(1, thread_name_prefix="slam-write") as writer:
+            ahead = deque(worker.submit(self._load, i) for i in range(min(self.prefetch, self.n)))
+            writes = deque()
+            try:
+                for i in range(self.n):
+                    t0 = time.perf_counter()
+                    frame, prepared, read_s, prepare_s = ahead.popleft().result()
+                    timing["wait"] += time.perf_counter() - t0
+                    if i + len(ahead) + 1 < self.n:
+                        ahead.append(worker.submit(self._load, i + len(ahead) + 1))
+                    timing["read"] += read_s
+                    timing["planes"] += prepared.planes_s
+                    timing["features"] += prepare_s - prepared.planes_s
+                    t0 = time.perf_counter()
+                    result = self.slam.register_frame(frame, i, prepared)
+                    timing["slam"] += time.perf_counter() - t0
+                    self.names.append(frame.name)
+                    self.timestamps.append(frame_timestamp(frame, i))
+                    self.statuses.append(result.status)
+                    if frame.pose is not None:
+                        self.reader_gt[i] = frame.pose
+                    if result.labels is not None:
+                        writes.append(writer.submit(self._write_labels, frame.name, result.labels))
+                    while writes and writes[0].done():
+                        writes.popleft().result()  # re-raises a failed write here
+                    self.visualizer.update(frame, result)
+                    bar.update(1)
+                    elapsed = time.perf_counter() - start
+                    bar.set_postfix(fps=f"{(i + 1) / elapsed:.1f}", planes=len(self.slam.map.planes),
+                                    kf=len(self.slam.keyframes), refresh=False)
+                while writes:
+                    writes.popleft().result()
+            finally:
+                for f in ahead:
+                    f.cancel()
+                self.seconds = time.perf_counter() - start
+                bar.close()
+                self.visualizer.close()
+
+    def _write_labels(self, name: str, labels: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        write_image_atomic(self.out / "labels" / f"{name}.png", labels, compress_level=1)
+        self.timing["write"] += time.perf_counter() - t0
 
     def _write_trajectory(self, poses) -> None:
         from scipy.spatial.transform import Rotation
@@ -154,8 +203,12 @@ class SlamPipeline:
         counts = {}
         for s in self.statuses:
             counts[s] = counts.get(s, 0) + 1
+        t = self.timing
+        slam_s = t["features"] + t["slam"]
         return {"frames": self.n, "frames_tracked": len(poses), "fps": round(self.n / max(self.seconds, 1e-9), 2),
-                "seconds": round(self.seconds, 2), "planes_source": self.planes_kind,
+                "seconds": round(self.seconds, 2),
+                "fps_slam": round(self.n / max(slam_s, 1e-9), 2),
+                "timing_s": {k: round(v, 3) for k, v in t.items()}, "planes_source": self.planes_kind,
                 "keyframes": len(self.slam.keyframes), "map_planes": len(self.slam.map.planes),
                 "status_counts": counts, "gaps": self._gaps(),
                 "ate_rmse_m": None, "rpe_rmse_m": None}

@@ -31,6 +31,7 @@ class PlaneParams:
     offset_sigma_per_m: float = 0.005     # floor grows with distance (depth bias grows with range)
     sample_points: int = 3000             # depth pixels per plane used for the fit statistics and the map
     labeller_width: int = 320             # the labeller runs on depth subsampled to at most this width
+    fit_width: int = 320                  # network masks: planes fitted on masks and depth at most this wide
 
 
 @dataclass
@@ -51,14 +52,22 @@ def observations_from_masks(masks: np.ndarray, planes: np.ndarray, depth: np.nda
     """Masks (N, H, W) bool with planes (N, 4) (NaN rows skipped) -> observations with their uncertainty."""
     h, w = depth.shape
     out = []
-    min_px = params.min_area_fraction * h * w
+    min_px = max(params.min_area_fraction * h * w, 30)
+    valid = depth > 0
     for mask, plane in zip(masks, planes):
         if not np.all(np.isfinite(plane)):
             continue
-        sel = mask & (depth > 0)
-        ys, xs = np.nonzero(sel)
-        if len(ys) < max(min_px, 30):
+        area = int(np.count_nonzero(mask))
+        if area < min_px:  # the pixels with depth are fewer still
             continue
+        rows = np.flatnonzero(mask.any(1))
+        cols = np.flatnonzero(mask.any(0))
+        r0, c0 = rows[0], cols[0]
+        sel = mask[r0:rows[-1] + 1, c0:cols[-1] + 1] & valid[r0:rows[-1] + 1, c0:cols[-1] + 1]
+        ys, xs = np.nonzero(sel)     # inside the mask's box: the same pixels in the same order, fewer to scan
+        if len(ys) < min_px:
+            continue
+        ys, xs = ys + r0, xs + c0
         if len(ys) > params.sample_points:
             pick = rng.choice(len(ys), params.sample_points, replace=False)
             ys, xs = ys[pick], xs[pick]
@@ -71,14 +80,14 @@ def observations_from_masks(masks: np.ndarray, planes: np.ndarray, depth: np.nda
         pts_in = pts[inl]
         c = pts_in.mean(0)
         spread = float(np.sqrt(np.mean(np.sum((pts_in - c) ** 2, 1)))) + 1e-3
-        n_eff = min(int(inl.sum() * mask.sum() / max(len(ys), 1)), params.max_independent)
+        n_eff = min(int(inl.sum() * area / max(len(ys), 1)), params.max_independent)
         sigma_n = max(sigma_r / (spread * np.sqrt(n_eff)), params.normal_sigma_floor_rad)
         dist = float(np.linalg.norm(c))
         sigma_d = max(np.sqrt(sigma_r ** 2 / n_eff + (dist * sigma_n) ** 2),
                       params.offset_sigma_floor_m + params.offset_sigma_per_m * dist)
         colours = rgb[ys[inl], xs[inl]] if rgb is not None else np.full((len(pts_in), 3), 128, np.uint8)
         out.append(PlaneObservation(np.asarray(plane, np.float64), np.array([sigma_n, sigma_n, sigma_d]), mask,
-                                    pts_in, colours, int(mask.sum())))
+                                    pts_in, colours, area))
     return out
 
 
@@ -113,11 +122,15 @@ class LabellerPlanes:
         if len(found) == 0:
             return []
         masks = found.masks.numpy()
-        if s > 1:
+        planes = found.planes.numpy().astype(np.float64)
+        # masks that cannot reach the minimum area at full size (each small pixel becomes at most (s+1)² pixels)
+        # are left out before the upsampling; observations_from_masks would drop them anyway
+        big = masks.reshape(len(masks), -1).sum(1) * (s + 1) ** 2 >= max(self.params.min_area_fraction * h * w, 30)
+        masks, planes = masks[big], planes[big]
+        if s > 1 and len(masks):
             masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
                               for m in masks])
-        return observations_from_masks(masks, found.planes.numpy().astype(np.float64), depth, K, frame.rgb,
-                                       self.params, self.rng)
+        return observations_from_masks(masks, planes, depth, K, frame.rgb, self.params, self.rng)
 
 
 class NetworkPlanes:
@@ -141,7 +154,13 @@ class NetworkPlanes:
         if len(pred) == 0:
             return []
         masks = pred.masks.numpy().astype(bool)
-        planes = fit_mask_planes(masks, frame.depth, frame.intrinsics).astype(np.float64)
+        # the robust fit on masks and depth subsampled to fit_width: a plane's parameters do not depend on the
+        # pixel grid, and a quarter of the pixels still leaves thousands per plane (the fit caps them anyway)
+        K, (h, w) = frame.intrinsics, frame.depth.shape
+        s = max(1, int(np.ceil(w / self.params.fit_width)))
+        small_K = type(K)(K.fx / s, K.fy / s, K.cx / s, K.cy / s, len(range(0, w, s)), len(range(0, h, s)))
+        planes = fit_mask_planes(masks[:, ::s, ::s], np.ascontiguousarray(frame.depth[::s, ::s]),
+                                 small_K).astype(np.float64)
         return observations_from_masks(masks, planes, frame.depth, frame.intrinsics, frame.rgb, self.params,
                                        self.rng)
 
