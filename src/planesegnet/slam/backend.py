@@ -3,12 +3,15 @@
 Variables: ``X(k)`` the Pose3 of keyframe k (camera-to-world, T_world_camera), ``L(j)`` the OrientedPlane3 of map
 plane j in the world. Factors: a prior on the first keyframe (and on the first keyframe after a tracking loss,
 loose, so the graph stays connected without pretending to know the gap), odometry ``BetweenFactorPose3`` with a
-robust Huber model, and plane observations ``OrientedPlane3Factor`` (plane in the keyframe's camera frame).
+robust Huber model, and plane observations (plane in the keyframe's camera frame).
 
 Planes use GTSAM's convention, the same as ours: n·X + d = 0, and a world plane seen from pose T = (R, t) is
 (Rᵀn, d + n·t) in the camera frame. The Python ``OrientedPlane3Factor`` takes only a Gaussian noise model (a
-``Robust`` one raises TypeError in gtsam 4.3), so plane outliers are kept out by association gating
-(slam/association.py) instead of an M-estimator.
+``Robust`` one raises TypeError in gtsam 4.3), so a robust plane observation (the default, ``plane_huber_k``) is
+a ``gtsam.CustomFactor`` with the same error and Jacobians (``plane_observation_error``: the landmark moved into
+the camera frame by ``OrientedPlane3.transform``, compared with the measurement by ``errorVector``) under a
+``noiseModel.Robust`` Huber model; ``plane_huber_k=None`` uses the Gaussian ``OrientedPlane3Factor``. Association
+gating (slam/association.py) keeps the grossest outliers out in both cases.
 """
 from __future__ import annotations
 
@@ -23,10 +26,13 @@ from gtsam.symbol_shorthand import L, X
 @dataclass
 class BackendParams:
     prior_sigmas: tuple = (1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3)   # rad ×3, m ×3 (GTSAM's Pose3 tangent order)
-    loose_prior_sigmas: tuple = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)   # the link across a tracking gap
+    # the link across a tracking gap: loose against odometry (mm), but a 1 rad / 2 m prior made iSAM2 throw
+    # IndeterminateLinearSystem on tum_fr1_rpy (frame 61, after a re-initialisation) where batch LM solved it
+    loose_prior_sigmas: tuple = (0.3, 0.3, 0.3, 0.5, 0.5, 0.5)
     huber_k: float = 1.345  # in σ units: Huber's 95 %-efficiency constant
     relinearize_threshold: float = 0.01
     relinearize_skip: int = 1  # relinearise (where needed) on every update
+    plane_huber_k: float | None = 1.345  # robust plane observations (σ units); None: Gaussian OrientedPlane3Factor
 
 
 def pose3(T: np.ndarray) -> gtsam.Pose3:
@@ -36,6 +42,28 @@ def pose3(T: np.ndarray) -> gtsam.Pose3:
 def plane3(plane: np.ndarray) -> gtsam.OrientedPlane3:
     p = np.asarray(plane, np.float64)
     return gtsam.OrientedPlane3(gtsam.Unit3(p[:3]), float(p[3]))
+
+
+def plane_observation_error(measured: gtsam.OrientedPlane3):
+    """The error function of a CustomFactor on (Pose3 T_world_camera, OrientedPlane3 world plane): what
+    ``OrientedPlane3Factor::evaluateError`` computes, the world plane transformed into the camera
+    (``transform``, with its Jacobians in the pose and the plane) compared with the measured one by
+    ``errorVector`` (the normals' Unit3 error on the tangent plane, and d - d_measured), chained."""
+
+    def error(factor, values, jacobians):
+        pose = values.atPose3(factor.keys()[0])
+        plane = values.atOrientedPlane3(factor.keys()[1])
+        H_plane = np.zeros((3, 3), order="F")
+        H_pose = np.zeros((3, 6), order="F")
+        H_err = np.zeros((3, 3), order="F")
+        predicted = plane.transform(pose, H_plane, H_pose)
+        err = predicted.errorVector(measured, H_err)
+        if jacobians is not None:
+            jacobians[0] = H_err @ H_pose
+            jacobians[1] = H_err @ H_plane
+        return err
+
+    return error
 
 
 class GraphBackend:
@@ -84,7 +112,12 @@ class GraphBackend:
     def add_plane_observation(self, k: int, j: int, plane_camera: np.ndarray, sigmas) -> None:
         """Plane j observed from keyframe k as [nx, ny, nz, d] in the camera frame, oriented like the landmark."""
         noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float))
-        self.graph.add(gtsam.OrientedPlane3Factor(np.asarray(plane_camera, np.float64), noise, X(k), L(j)))
+        if self.params.plane_huber_k is None:
+            self.graph.add(gtsam.OrientedPlane3Factor(np.asarray(plane_camera, np.float64), noise, X(k), L(j)))
+        else:
+            robust = gtsam.noiseModel.Robust.Create(
+                gtsam.noiseModel.mEstimator.Huber.Create(self.params.plane_huber_k), noise)
+            self.graph.add(gtsam.CustomFactor(robust, [X(k), L(j)], plane_observation_error(plane3(plane_camera))))
         self.n_plane_factors += 1
 
     # ------------------------------------------------------------------ solving
