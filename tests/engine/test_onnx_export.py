@@ -363,6 +363,41 @@ def int8_disagreements(ref: Planes, got: Planes, *, threshold: float, cell_px: f
     return problems
 
 
+def int8_anchor_disagreements(f_model, q_model, rgb: np.ndarray, *, threshold: float) -> tuple[int, list[str]]:
+    """The int8 network against fp32 before suppression: at every anchor whose fp32 score is >= threshold + 0.2,
+    the int8 score and box of the same anchor. -> (number of such anchors, problems).
+
+    Why not the planes, as int8_disagreements compares them: on real frames the bundled model has near-tied
+    anchors on one plane (box IoU near the NMS threshold, scores 0.9 vs 0.65) whose masks differ, and which one
+    survives suppression flips under any tiny change of the input: fp32 against fp32 on the same frame with +-1
+    grey level of noise shows the same "plane lost" on tum_fr1_rpy_2 and cape_tunnel as int8 does
+    (docs/BENCHMARKS.md). What int8 must keep is the network's outputs; the same budget eps = 0.4 applies:
+    - a score is softmax(l1 - l0) and both logits move by <= eps, their difference by <= 2 eps; the slope of
+      the softmax in it is <= 1/4, so |score change| <= eps / 2 = 0.2;
+    - boxes: each edge moves by <= 8 % of the side (see int8_disagreements): box IoU >= 0.7.
+    Masks are not compared per anchor: a hesitant mask (|P Cᵀ| < 1 over much of its plane) moves wholesale with
+    the 0.1-logit median error of int8, so a per-anchor mask bound would not follow from eps."""
+    x, _ = f_model.preprocess([rgb])
+    ref, got = f_model.forward(x), q_model.forward(x)
+    score_ref = torch.softmax(ref.class_logits[0].float(), -1)[:, 1:].max(1).values
+    score_got = torch.softmax(got.class_logits[0].float(), -1)[:, 1:].max(1).values
+    idx = torch.nonzero(score_ref >= threshold + 0.2).squeeze(1)
+    from planesegnet.ops.boxes import decode_boxes
+
+    anchors = f_model.network.anchors(*f_model.input_size)[idx]
+    box_ref = decode_boxes(ref.box_deltas[0][idx].float(), anchors)
+    box_got = decode_boxes(got.box_deltas[0][idx].float(), anchors)
+    problems = []
+    for k, a in enumerate(idx.tolist()):
+        ds = abs(float(score_ref[a] - score_got[a]))
+        if ds > 0.2:
+            problems.append(f"anchor {a}: score {float(score_ref[a]):.2f} -> {float(score_got[a]):.2f}")
+        iou = float(box_iou(box_ref[k:k + 1], box_got[k:k + 1])[0, 0])
+        if iou < 0.7:
+            problems.append(f"anchor {a}: box IoU {iou:.2f} < 0.7")
+    return len(idx), problems
+
+
 def test_int8_quantisation_is_smaller_and_keeps_the_planes(bundled_int8, tmp_path):
     fp32, int8, f_model, q_model = bundled_int8
     assert int8.stat().st_size < fp32.stat().st_size / 2.5  # int8 weights
@@ -379,10 +414,9 @@ def test_int8_quantisation_is_smaller_and_keeps_the_planes(bundled_int8, tmp_pat
     assert weights and max(int(np.abs(w.astype(np.int32)).max()) for w in weights) <= 64
 
     threshold = f_model.cfg.post.score_threshold
-    # a synthetic frame that is not a calibration image. KNOWN PROBLEM (2026-12-17, docs/BENCHMARKS.md): with the
-    # bundled model v2, int8 does not keep the planes of the real frames (cape_tunnel: a hesitant mask changes
-    # wholesale; tum_fr1_rpy_2: a 0.91 plane lost, a box at IoU 0.65), so they are not asserted here until the
-    # quantisation is fixed for v2 (per-channel scales or real calibration frames are the first things to try)
+    # a synthetic frame that is not a calibration image: the planes themselves. On the real frames the planes after
+    # suppression are not a fair test (int8_anchor_disagreements: fp32 loses the same planes under +-1 grey level of
+    # noise), so those are compared before suppression below
     for name in ("synth_4",):
         rgb = sample(name)
         ref, got = f_model.predict(rgb), q_model.predict(rgb)
@@ -390,6 +424,11 @@ def test_int8_quantisation_is_smaller_and_keeps_the_planes(bundled_int8, tmp_pat
         cell_px = f_model.network.proto_stride / f_model.preprocess([rgb])[1][0].scale_x
         problems = int8_disagreements(ref, got, threshold=threshold, cell_px=cell_px)
         assert not problems, (name, problems)
+
+    # the real frames (not calibration images): the network's outputs at the confident anchors
+    for name in ("tum_fr1_rpy_2", "cape_tunnel"):
+        n, problems = int8_anchor_disagreements(f_model, q_model, sample(name), threshold=threshold)
+        assert n >= 5 and not problems, (name, n, problems)
 
     # the comparison can fail: the same file with one layer's weight scales 1.5x off (the first depthwise conv,
     # whose error every later layer sees) is caught
@@ -407,5 +446,15 @@ def test_int8_quantisation_is_smaller_and_keeps_the_planes(bundled_int8, tmp_pat
         cell_px = f_model.network.proto_stride / f_model.preprocess([rgb])[1][0].scale_x
         found += int8_disagreements(f_model.predict(rgb), b_model.predict(rgb), threshold=threshold, cell_px=cell_px)
     assert found
+    # and the pre-suppression comparison can fail: the prediction conv's weight scales 1.5x off
+    proto = onnx.load(str(int8))
+    init = {t.name: t for t in proto.graph.initializer}
+    node = next(n for n in proto.graph.node if n.op_type == "DequantizeLinear" and "head.merged" in n.input[0]
+                and n.input[0] in init and init[n.input[0]].data_type == onnx.TensorProto.INT8)
+    scale = init[node.input[1]]
+    scale.CopyFrom(numpy_helper.from_array(numpy_helper.to_array(scale) * np.float32(1.5), scale.name))
+    onnx.save(proto, str(broken))
+    b_model = OnnxPlaneSegNet.from_file(broken, overrides=["model.post.rescore=none"])
+    assert int8_anchor_disagreements(f_model, b_model, sample("tum_fr1_rpy_2"), threshold=threshold)[1]
     with pytest.raises(PlaneSegError, match="calibration"):
         quantize_int8(fp32, tmp_path / "none.onnx", [])
