@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .geometry import plane_to_camera, transform_points
+from .geometry import transform_points
 
 
 @dataclass
@@ -50,32 +50,36 @@ def associate(observations, landmarks, T_world_camera: np.ndarray, depth: np.nda
     cell = max(2, int(round(params.grid_px * w / 640)))
     cos_max = np.cos(np.deg2rad(params.max_angle_deg))
     T_cam_world = np.linalg.inv(T_world_camera)
-    obs_grids = [_grid(o.mask, (h, w), cell) for o in observations]
+    # the gates for every (landmark, observation) pair at once: landmark planes in the camera frame
+    R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
+    lm_planes = np.array([lm.plane for lm in landmarks], np.float64)
+    n_cam = lm_planes[:, :3] @ R                                   # Rᵀ n per row
+    d_cam = lm_planes[:, 3] + lm_planes[:, :3] @ t
+    obs_planes = np.array([o.plane for o in observations], np.float64)
+    cos = n_cam @ obs_planes[:, :3].T                              # (L, O)
+    d_lm = np.where(cos > 0, d_cam[:, None], -d_cam[:, None])
+    sigma_d = np.array([o.sigmas[2] for o in observations])
+    gated = (np.abs(cos) >= cos_max) & (np.abs(d_lm - obs_planes[None, :, 3]) <= params.max_offset_m + 3 * sigma_d)
+    obs_grids = {}
     scored = []  # (overlap, obs index, landmark index)
-    for li, lm in enumerate(landmarks):
-        pc = plane_to_camera(T_world_camera, lm.plane)
-        cover = None
-        for oi, o in enumerate(observations):
-            n_o, d_o = o.plane[:3], o.plane[3]
-            cos = float(pc[:3] @ n_o)
-            if abs(cos) < cos_max:
-                continue
-            d_lm = pc[3] if cos > 0 else -pc[3]
-            if abs(d_lm - d_o) > params.max_offset_m + 3 * o.sigmas[2]:
-                continue
-            if cover is None:
-                cover = _coverage(lm, T_cam_world, depth, K, cell, params)
+    for li in np.flatnonzero(gated.any(1)):
+        lm = landmarks[li]
+        cover = _coverage(lm, T_cam_world, depth, K, cell, params)
+        for oi in np.flatnonzero(gated[li]):
+            o = observations[oi]
             if cover is False:
                 c_world = transform_points(T_world_camera, o.points.mean(0, keepdims=True))[0]
                 lo, hi = lm.box
                 gap = np.maximum(np.maximum(lo - c_world, c_world - hi), 0.0)
                 if np.linalg.norm(gap) <= params.near_m:
-                    scored.append((params.min_overlap, oi, li))
+                    scored.append((params.min_overlap, int(oi), int(li)))
                 continue
+            if oi not in obs_grids:
+                obs_grids[oi] = _grid(o.mask, (h, w), cell)
             inter = np.logical_and(cover, obs_grids[oi]).sum()
             overlap = inter / max(1, min(cover.sum(), obs_grids[oi].sum()))
             if overlap >= params.min_overlap:
-                scored.append((float(overlap), oi, li))
+                scored.append((float(overlap), int(oi), int(li)))
     result = [None] * len(observations)
     taken = set()
     for overlap, oi, li in sorted(scored, reverse=True):

@@ -101,21 +101,35 @@ class PlanarSLAM:
         self._last_inliers = 0
 
     # ------------------------------------------------------------------ the core
-    def prepare(self, frame) -> PreparedFrame:
-        """The work on one frame that needs nothing of the map: image checks, ORB features, depth maps and plane
-        observations. A pure function of the frame, so a pipeline can run it ahead in another thread (one at a
-        time: the feature detector and the plane source are not shared between threads)."""
+    def prepare(self, frame, with_planes: bool = True) -> PreparedFrame:
+        """The work on one frame that needs nothing of the map: image checks, ORB features, depth maps and (with
+        ``with_planes``) plane observations. A pure function of the frame, so a pipeline can run it ahead in
+        another thread (one call at a time: the feature detector is not shared between threads); without
+        planes, ``observe`` gives them, e.g. in a thread of its own."""
         p = self.params
-        if frame.rgb is None or float(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY).std()) < p.min_image_std:
-            return PreparedFrame(frame, "no image")
-        if (frame.depth > 0).mean() < p.min_depth_fraction:
-            return PreparedFrame(frame, "no depth")
+        status = self.unusable(frame)
+        if status is not None:
+            return PreparedFrame(frame, status)
         K = frame.intrinsics
-        t0 = time.perf_counter()
-        observations = self.planes(frame)
-        t1 = time.perf_counter()
+        observations, planes_s = self.observe(frame) if with_planes else ([], 0.0)
         return PreparedFrame(frame, None, self.tracker.extract(frame.rgb, frame.depth, K),
-                             depth_maps(frame.depth, K, p.refine), observations, t1 - t0)
+                             depth_maps(frame.depth, K, p.refine), observations, planes_s)
+
+    def observe(self, frame) -> tuple[list, float]:
+        """The plane source's observations of a frame and the seconds it took (one call at a time); none for a
+        frame that ``unusable`` rejects."""
+        if self.unusable(frame) is not None:
+            return [], 0.0
+        t0 = time.perf_counter()
+        return self.planes(frame), time.perf_counter() - t0
+
+    def unusable(self, frame) -> str | None:
+        """'no image' (missing or blank colour image), 'no depth' (too little valid depth), else None."""
+        if frame.rgb is None or float(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY).std()) < self.params.min_image_std:
+            return "no image"
+        if (frame.depth > 0).mean() < self.params.min_depth_fraction:
+            return "no depth"
+        return None
 
     def register_frame(self, frame, index: int, prepared: PreparedFrame | None = None) -> FrameResult:
         """Pose and map-consistent plane labels of one frame; ``prepared`` = ``prepare(frame)`` if done already."""

@@ -2,8 +2,8 @@
 
     SlamPipeline(reader, out_dir, planes=plane_source("labeller"), gt=None).run() -> report dict
 
-Frames are read and prepared (features, depth maps, plane observations) one or two ahead in a worker thread and
-label PNGs written in another, while the caller's thread registers frames in order. ``report["fps"]`` is the
+Frames are read and prepared (features, depth maps) one or two ahead in a worker thread, their plane observations
+computed in a second and label PNGs written in a third, while the caller's thread registers frames in order. ``report["fps"]`` is the
 whole loop's frames per second; ``report["fps_slam"]`` counts only the SLAM part (features, depth maps and
 ``register_frame``: tracking, association, back end, map), not reading, the plane source or PNG writing;
 ``report["timing_s"]`` has each stage's seconds.
@@ -81,35 +81,38 @@ class SlamPipeline:
         write_json_atomic(self.out / "report.json", report, indent=2)
         return report
 
-    def _load(self, i: int):
-        """Worker-thread part of frame i: read it and ``PlanarSLAM.prepare`` it (features, depth maps, planes)."""
+    def _load(self, i: int, planes_pool):
+        """Worker-thread part of frame i: read it, hand it to the plane source's thread, prepare its features."""
         t0 = time.perf_counter()
         frame = self.reader[i]
         t1 = time.perf_counter()
-        prepared = self.slam.prepare(frame)
-        return frame, prepared, t1 - t0, time.perf_counter() - t1
+        planes = planes_pool.submit(self.slam.observe, frame)
+        prepared = self.slam.prepare(frame, with_planes=False)
+        return frame, prepared, planes, t1 - t0, time.perf_counter() - t1
 
     def _run_pipeline(self) -> None:
-        """Three threads: a worker reads and prepares the next ``prefetch`` frames, the caller's thread registers
-        them in order (the map's part), a writer saves the label PNGs. Frames are registered in order, so the
-        result is the same as a one-thread loop."""
+        """Four threads: a worker reads the next ``prefetch`` frames and prepares their features, another runs the
+        plane source on them, the caller's thread registers them in order (the map's part), a writer saves the
+        label PNGs. Frames are registered in order, so the result is the same as a one-thread loop."""
         bar = tqdm(total=self.n, desc=f"slam ({self.planes_kind})", unit="frame", disable=not self.progress)
         timing = self.timing
         start = time.perf_counter()
         with ThreadPoolExecutor(1, thread_name_prefix="slam-prepare") as worker, \
+                ThreadPoolExecutor(1, thread_name_prefix="slam-planes") as planes_pool, \
                 ThreadPoolExecutor(1, thread_name_prefix="slam-write") as writer:
-            ahead = deque(worker.submit(self._load, i) for i in range(min(self.prefetch, self.n)))
+            ahead = deque(worker.submit(self._load, i, planes_pool) for i in range(min(self.prefetch, self.n)))
             writes = deque()
             try:
                 for i in range(self.n):
                     t0 = time.perf_counter()
-                    frame, prepared, read_s, prepare_s = ahead.popleft().result()
+                    frame, prepared, planes, read_s, features_s = ahead.popleft().result()
+                    prepared.observations, planes_s = planes.result()
                     timing["wait"] += time.perf_counter() - t0
                     if i + len(ahead) + 1 < self.n:
-                        ahead.append(worker.submit(self._load, i + len(ahead) + 1))
+                        ahead.append(worker.submit(self._load, i + len(ahead) + 1, planes_pool))
                     timing["read"] += read_s
-                    timing["planes"] += prepared.planes_s
-                    timing["features"] += prepare_s - prepared.planes_s
+                    timing["planes"] += planes_s
+                    timing["features"] += features_s
                     t0 = time.perf_counter()
                     result = self.slam.register_frame(frame, i, prepared)
                     timing["slam"] += time.perf_counter() - t0
@@ -132,6 +135,9 @@ class SlamPipeline:
             finally:
                 for f in ahead:
                     f.cancel()
+                for f in ahead:  # the worker may be inside one: let it end before the pools close
+                    if not f.cancelled():
+                        f.exception()
                 self.seconds = time.perf_counter() - start
                 bar.close()
                 self.visualizer.close()
