@@ -5,9 +5,13 @@ RGB-D odometry (frame to frame, hybrid photometric + geometric term) as the anch
     .venv/bin/python bench/bench_slam.py --sequences tum_fr1_rpy --modes none labeller --json
     .venv/bin/python bench/bench_slam.py --limit 100             # a quick look
 
-Sequences are read from ../shared/data/sequences (override with --root). "fps" is the whole `planeseg slam`
-loop per mode (reading, tracking, planes, back end, label PNGs) on the threads given by --threads; Open3D's fps is
-its odometry alone. Open3D is optional (`make open3d`); without it the anchor row is left out.
+Sequences are read from ../shared/data/sequences (override with --root), each once into memory (the 7-Scenes
+reader registers depth to colour at ~0.3-0.6 s a frame; its ms/frame is printed), so every mode runs on the same
+decoded frames. Per mode: "fps slam" is the SLAM part alone (ORB features, depth maps, tracking, association,
+back end, map: report.json's fps_slam), "planes ms" the plane source per frame (labeller or network), "fps" the
+whole `planeseg slam` loop from memory (threads: features, planes, registering, PNG writing) on the threads given
+by --threads; Open3D's fps is its odometry alone. Open3D is optional (`make open3d`); without it the anchor row
+is left out.
 """
 from __future__ import annotations
 
@@ -31,11 +35,28 @@ ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "sequences"
 SEQUENCES = ("tum_fr1_rpy", "7scenes_redkitchen")
 
 
+class CachedReader:
+    """A reader's frames decoded once (``open_rgbd`` readers decode, and 7-Scenes registers, on every access)."""
+
+    def __init__(self, reader, limit):
+        n = len(reader) if limit is None else min(limit, len(reader))
+        t0 = time.perf_counter()
+        self.frames = [reader[i] for i in range(n)]
+        self.read_ms = 1000 * (time.perf_counter() - t0) / max(n, 1)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i):
+        return self.frames[i]
+
+
 def run_slam(reader, mode: str, limit, model=None) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench_slam_") as out:
         report = SlamPipeline(reader, out, planes=plane_source(mode, model), progress=False, limit=limit).run()
-    return {k: report.get(k) for k in ("ate_rmse_m", "rpe_rmse_m", "rpe_rmse_deg", "fps", "frames", "frames_tracked",
-                                       "keyframes", "map_planes")} | {"gaps": len(report["gaps"])}
+    return {k: report.get(k) for k in ("ate_rmse_m", "rpe_rmse_m", "rpe_rmse_deg", "fps", "fps_slam", "frames",
+                                       "frames_tracked", "keyframes", "map_planes", "timing_s")} | \
+        {"gaps": len(report["gaps"]), "planes_ms": round(1000 * report["timing_s"]["planes"] / report["frames"], 1)}
 
 
 def run_open3d(reader, limit) -> dict:
@@ -95,7 +116,8 @@ def main() -> int:
         if not folder.is_dir():
             print(f"skip {name}: {folder} missing", file=sys.stderr)
             continue
-        reader = open_rgbd(folder)
+        reader = CachedReader(open_rgbd(folder), args.limit)
+        print(f"{name}: {len(reader)} frames read, {reader.read_ms:.0f} ms/frame", file=sys.stderr, flush=True)
         for mode in args.modes:
             try:
                 r = run_open3d(reader, args.limit) if mode == "open3d" else run_slam(reader, mode, args.limit,
@@ -103,18 +125,22 @@ def main() -> int:
             except ImportError as e:
                 print(f"skip {mode}: {e}", file=sys.stderr)
                 continue
-            rows.append({"sequence": name, "mode": mode, **r})
+            rows.append({"sequence": name, "mode": mode, "read_ms": round(reader.read_ms, 1),
+                         "load1": round(os.getloadavg()[0], 1), **r})
             print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
-    print("| sequence | planes | ATE RMSE (cm) | RPE RMSE (cm/frame) | RPE (deg/frame) | tracked | keyframes | map planes | fps |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| sequence | planes | ATE RMSE (cm) | RPE RMSE (cm/frame) | RPE (deg/frame) | tracked | keyframes | "
+          "map planes | fps slam | planes ms | fps |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         mode = "Open3D RGB-D odometry (anchor)" if r["mode"] == "open3d" else r["mode"]
+        slam = f"{r['fps_slam']:.1f}" if r.get("fps_slam") else "-"
+        planes = f"{r['planes_ms']:.0f}" if r.get("planes_ms") else "-"
         print(f"| {r['sequence']} | {mode} | {r['ate_rmse_m'] * 100:.2f} | {r['rpe_rmse_m'] * 100:.2f} | "
               f"{r['rpe_rmse_deg']:.2f} | {r['frames_tracked']}/{r['frames']} | {r.get('keyframes', '-')} | "
-              f"{r.get('map_planes', '-')} | {r['fps']:.1f} |")
+              f"{r.get('map_planes', '-')} | {slam} | {planes} | {r['fps']:.1f} |")
     return 0
 
 

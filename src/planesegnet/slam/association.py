@@ -29,15 +29,11 @@ class AssociationParams:
     near_m: float = 0.3
 
 
-def _grid(mask_or_points, shape, cell, *, points_uv=None) -> np.ndarray:
+def _grid(mask, shape, cell) -> np.ndarray:
+    """A mask on the coverage grid: cells with any of its pixels."""
     h, w = shape
     gh, gw = (h + cell - 1) // cell, (w + cell - 1) // cell
-    if points_uv is not None:
-        g = np.zeros((gh, gw), bool)
-        g[(points_uv[1] // cell).astype(int), (points_uv[0] // cell).astype(int)] = True
-        return cv2.dilate(g.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    m = cv2.resize(mask_or_points.astype(np.uint8), (gw, gh), interpolation=cv2.INTER_AREA)
-    return m > 0
+    return cv2.resize(mask.astype(np.uint8), (gw, gh), interpolation=cv2.INTER_AREA) > 0
 
 
 def associate(observations, landmarks, T_world_camera: np.ndarray, depth: np.ndarray, K,
@@ -60,26 +56,34 @@ def associate(observations, landmarks, T_world_camera: np.ndarray, depth: np.nda
     d_lm = np.where(cos > 0, d_cam[:, None], -d_cam[:, None])
     sigma_d = np.array([o.sigmas[2] for o in observations])
     gated = (np.abs(cos) >= cos_max) & (np.abs(d_lm - obs_planes[None, :, 3]) <= params.max_offset_m + 3 * sigma_d)
-    obs_grids = {}
+    rows = np.flatnonzero(gated.any(1))
+    covers = _coverages([landmarks[li] for li in rows], T_cam_world, depth, K, cell, params)   # (R, gh, gw)
+    seen = covers.reshape(len(rows), -1).any(1)
+    cols = np.flatnonzero(gated[rows[seen]].any(0)) if seen.any() else np.zeros(0, int)
+    grids = np.stack([_grid(observations[oi].mask, (h, w), cell) for oi in cols]) if len(cols) else None
+    if grids is not None:
+        C = covers[seen].reshape(int(seen.sum()), -1).astype(np.float32)
+        G = grids.reshape(len(cols), -1).astype(np.float32)
+        inter = C @ G.T                          # cell counts, exact in float32 (< 2^24)
+        smaller = np.maximum(1, np.minimum(C.sum(1)[:, None], G.sum(1)[None, :]))
+        overlap = inter / smaller
+        row_of = {int(r): k for k, r in enumerate(np.flatnonzero(seen))}
+        col_of = {int(c): k for k, c in enumerate(cols)}
     scored = []  # (overlap, obs index, landmark index)
-    for li in np.flatnonzero(gated.any(1)):
+    for k, li in enumerate(rows):
         lm = landmarks[li]
-        cover = _coverage(lm, T_cam_world, depth, K, cell, params)
         for oi in np.flatnonzero(gated[li]):
-            o = observations[oi]
-            if cover is False:
-                c_world = transform_points(T_world_camera, o.points.mean(0, keepdims=True))[0]
+            if not seen[k]:
+                # none of the landmark's points visible here: near its extent instead
+                c_world = transform_points(T_world_camera, observations[oi].points.mean(0, keepdims=True))[0]
                 lo, hi = lm.box
                 gap = np.maximum(np.maximum(lo - c_world, c_world - hi), 0.0)
                 if np.linalg.norm(gap) <= params.near_m:
                     scored.append((params.min_overlap, int(oi), int(li)))
                 continue
-            if oi not in obs_grids:
-                obs_grids[oi] = _grid(o.mask, (h, w), cell)
-            inter = np.logical_and(cover, obs_grids[oi]).sum()
-            overlap = inter / max(1, min(cover.sum(), obs_grids[oi].sum()))
-            if overlap >= params.min_overlap:
-                scored.append((float(overlap), int(oi), int(li)))
+            ov = float(overlap[row_of[k], col_of[int(oi)]])
+            if ov >= params.min_overlap:
+                scored.append((ov, int(oi), int(li)))
     result = [None] * len(observations)
     taken = set()
     for overlap, oi, li in sorted(scored, reverse=True):
@@ -89,23 +93,32 @@ def associate(observations, landmarks, T_world_camera: np.ndarray, depth: np.nda
     return result
 
 
-def _coverage(lm, T_cam_world, depth, K, cell, params):
-    """Coverage grid of a landmark's visible points in the frame, or False when none is visible."""
-    if len(lm.points) == 0:
-        return False
-    q = transform_points(T_cam_world, lm.points)
+def _coverages(lms, T_cam_world, depth, K, cell, params) -> np.ndarray:
+    """Coverage grids (len(lms), gh, gw) bool of each landmark's visible points in the frame, all landmarks
+    projected at once; a landmark with fewer than 5 visible points gets an empty grid (not seen)."""
     h, w = depth.shape
+    gh, gw = (h + cell - 1) // cell, (w + cell - 1) // cell
+    grids = np.zeros((len(lms), gh + 2, gw + 2), bool)  # one cell of padding for the 3×3 dilation
+    counts = [len(lm.points) for lm in lms]
+    if not sum(counts):
+        return grids[:, 1:-1, 1:-1]
+    owner = np.repeat(np.arange(len(lms)), counts)
+    q = transform_points(T_cam_world, np.concatenate([lm.points for lm in lms if len(lm.points)]))
     z = q[:, 2]
     front = z > 0.1
-    q, z = q[front], z[front]
+    q, z, owner = q[front], z[front], owner[front]
     u = q[:, 0] / z * K.fx + K.cx
     v = q[:, 1] / z * K.fy + K.cy
     inside = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    u, v, z = u[inside], v[inside], z[inside]
-    if len(u) == 0:
-        return False
+    u, v, z, owner = u[inside], v[inside], z[inside], owner[inside]
     measured = depth[np.rint(v).astype(int), np.rint(u).astype(int)]
     visible = (measured == 0) | (z < measured + params.occlusion_m)
-    if visible.sum() < 5:
-        return False
-    return _grid(None, (h, w), cell, points_uv=(u[visible], v[visible]))
+    u, v, owner = u[visible], v[visible], owner[visible]
+    enough = np.bincount(owner, minlength=len(lms)) >= 5
+    keep = enough[owner]
+    grids[owner[keep], (v[keep] // cell).astype(int) + 1, (u[keep] // cell).astype(int) + 1] = True
+    out = np.zeros((len(lms), gh, gw), bool)
+    for dy in range(3):
+        for dx in range(3):
+            out |= grids[:, dy:dy + gh, dx:dx + gw]
+    return out
