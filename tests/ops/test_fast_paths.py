@@ -89,3 +89,32 @@ def test_greedy_nms_equals_the_torch_loop():
         boxes, scores = random_boxes(n, g) * 0.5, torch.rand(n, generator=g)
         for thr in (0.3, 0.5, 0.7):
             assert torch.equal(nms(boxes, scores, iou_threshold=thr), reference_greedy(boxes, scores, thr))
+
+
+def test_detect_scores_only_the_rows_that_can_pass_with_the_same_bits():
+    """detect() computes the softmax only on anchors whose logit difference can clear conf_threshold: the
+    candidates and their scores must be exactly those of the softmax over every anchor, including anchors whose
+    logit difference sits within 1e-6 of the cut (softmax is computed row by row, so a subset of rows gives the
+    same bits)."""
+    import math
+
+    from planesegnet.ops.postprocess import _possible_candidates, detect
+
+    g = torch.Generator().manual_seed(3)
+    t = 0.05
+    logits = torch.randn(3000, 2, generator=g) * 3
+    cut = math.log(t / (1 - t))
+    logits[:200, 1] = logits[:200, 0] + cut + (torch.rand(200, generator=g) - 0.5) * 2e-6
+    rows = _possible_candidates(logits, t)
+    full = torch.softmax(logits, dim=-1)[:, 1]
+    expected = torch.nonzero(full > t).squeeze(1)
+    sub = torch.softmax(logits[rows], dim=-1)[:, 1]
+    got = rows[torch.nonzero(sub > t).squeeze(1)]
+    assert torch.equal(got, expected) and torch.equal(full[expected], sub[torch.nonzero(sub > t).squeeze(1)])
+    assert 0 < len(expected) < len(rows) < len(logits)  # the filter skipped rows, and it was not trivial
+    # detect end to end: the kept scores are the full softmax's values of those anchors
+    anchors = torch.cat([torch.rand(3000, 2, generator=g) * 100, torch.full((3000, 2), 20.0)], 1)
+    det = detect(torch.zeros(3000, 4), logits, torch.randn(3000, 8, generator=g), anchors, nms="fast", top_k=200)
+    assert len(det) > 0 and all(bool((full == s).any()) for s in det.scores)
+    # several classes: every anchor is scored
+    assert torch.equal(_possible_candidates(torch.zeros(5, 3), t), torch.arange(5))

@@ -6,6 +6,7 @@ Split in two so each stage can be timed and reused:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -28,6 +29,18 @@ class Detections:
         return int(self.scores.shape[0])
 
 
+def _possible_candidates(logits: torch.Tensor, conf_threshold: float) -> torch.Tensor:
+    """Indices (ascending) of the anchors whose score may exceed ``conf_threshold``: for one class (C + 1 = 2)
+    softmax(l)[1] > t only if l1 - l0 > log(t / (1 - t)); the 0.01 margin is ~10^4 times the float error of that
+    difference, so no anchor that passes the exact test is skipped. The softmax is then computed on these rows
+    only (the softmax over a last dimension of 2 is slow, ~60 ns per row). Several classes: every anchor."""
+    n = logits.shape[0]
+    if logits.shape[1] != 2 or not 0.0 < conf_threshold < 1.0:
+        return torch.arange(n, device=logits.device)
+    cut = math.log(conf_threshold / (1.0 - conf_threshold)) - 0.01
+    return torch.nonzero(logits[:, 1] - logits[:, 0] > cut).squeeze(1)
+
+
 def detect(box_deltas: torch.Tensor, class_logits: torch.Tensor, coefficients: torch.Tensor, anchors: torch.Tensor,
            *, nms: str = "ff", conf_threshold: float = 0.05, top_k: int = 200, max_detections: int = 100,
            iou_threshold: float = 0.5, iou_low: float = 0.5, iou_high: float = 0.9, similarity: float = 0.8,
@@ -37,19 +50,19 @@ def detect(box_deltas: torch.Tensor, class_logits: torch.Tensor, coefficients: t
     Score = softmax plane probability (the best non-background class for C > 1). Candidates below
     ``conf_threshold`` are dropped, the ``top_k`` best are decoded and suppressed, ``max_detections`` are kept.
     """
-    # softmax over the class axis of the transposed view (C+1, A): with so few classes ~6x faster than over a
-    # last dimension of size 2 (same formula; float rounding may differ by 1 ulp)
-    probs = torch.softmax(class_logits.float().T, dim=0)[1:]
-    scores = probs.max(dim=0).values
-    candidates = torch.nonzero(scores > conf_threshold).squeeze(1)
-    if candidates.numel() > top_k:
-        candidates = candidates[torch.topk(scores[candidates], top_k, sorted=False).indices]
+    logits = class_logits.float()
+    rows = _possible_candidates(logits, conf_threshold)
+    scores = torch.softmax(logits[rows], dim=-1)[:, 1:].max(dim=1).values  # row by row: the same bits as all rows
+    passed = torch.nonzero(scores > conf_threshold).squeeze(1)
+    if passed.numel() > top_k:
+        passed = passed[torch.topk(scores[passed], top_k, sorted=False).indices]
+    candidates = rows[passed]
     boxes = decode_boxes(box_deltas[candidates].float(), anchors[candidates])
     if input_size is not None:
         h, w = input_size
         boxes[:, 0::2] = boxes[:, 0::2].clamp(0, w)
         boxes[:, 1::2] = boxes[:, 1::2].clamp(0, h)
-    cand_scores = scores[candidates]
+    cand_scores = scores[passed]
     cand_coef = coefficients[candidates].float()
     keep = suppress(nms, boxes, cand_scores, cand_coef, iou_threshold=iou_threshold, iou_low=iou_low,
                     iou_high=iou_high, similarity=similarity, top_k=top_k)[:max_detections]
