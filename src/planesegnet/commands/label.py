@@ -62,7 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="time split: the last F of the frames -> training_labels_holdout.json (+ "
                         "annotations_holdout.json, all planes), the rest -> training_labels_train.json")
     t.add_argument("--holdout-gap", type=float, default=1.0, metavar="S",
-                   help="training frames end at least S time units (TUM: seconds) before the hold-out (default 1)")
+                   help="training frames end at least S time units before the hold-out (default 1), in the reader's timestamps: TUM seconds; 7-Scenes frame numbers, 30 per second (1 s = 30)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
