@@ -6,7 +6,8 @@ ahead in another thread), then pose against the current keyframe (RANSAC PnP, th
 plane observations -> association with the map -> on a keyframe, new graph variables and factors and an iSAM2
 update. A frame that cannot be tracked (no image, no depth, too few inliers) gets no pose; the tracker first
 tries the recent keyframes (relocalisation), and after ``reinit_after_lost`` lost frames in a row it starts a new
-keyframe at the last known pose, tied to the old graph only by a loose prior, and carries on.
+keyframe at the last known pose, tied to the old graph only by a loose prior, and carries on with planes of its
+own (the old map's planes are not matched across the gap).
 """
 from __future__ import annotations
 
@@ -99,6 +100,7 @@ class PlanarSLAM:
         self.tracked: list[tuple[int, int, np.ndarray]] = []  # (frame index, keyframe id, T_keyframe_frame)
         self.rng = np.random.default_rng(0)
         self._last_inliers = 0
+        self.segment = 0  # +1 at each re-initialisation after a tracking loss
 
     # ------------------------------------------------------------------ the core
     def prepare(self, frame, with_planes: bool = True) -> PreparedFrame:
@@ -160,7 +162,7 @@ class PlanarSLAM:
         self.lost_in_a_row = 0
         kf = self.current
         pose = kf.pose @ T_kf_cur
-        matches = associate(observations, self.map.planes, pose, frame.depth, K, p.association)
+        matches = associate(observations, self._segment_planes(), pose, frame.depth, K, p.association)
         if self._is_keyframe(T_kf_cur, inliers, kf, observations, matches, h * w):
             new = self._add_keyframe(index, features, maps, pose, [(kf, T_kf_cur, odo_cov)], K, w)
             matches = self._add_plane_factors(new, observations, matches)
@@ -192,10 +194,11 @@ class PlanarSLAM:
 
     def _initialise(self, frame, index, features, maps, observations) -> FrameResult:
         first = not self.keyframes
+        if not first:
+            self.segment += 1
         kf = self._add_keyframe(index, features, maps, self.last_pose, [], frame.intrinsics, frame.depth.shape[1],
                                 prior="fixed" if first else "loose")
-        matches = [None] * len(observations) if first else \
-            associate(observations, self.map.planes, kf.pose, frame.depth, frame.intrinsics, self.params.association)
+        matches = [None] * len(observations)
         matches = self._add_plane_factors(kf, observations, matches)
         self._add_other_points(kf, frame, observations)
         self.backend.update()
@@ -204,6 +207,13 @@ class PlanarSLAM:
         self.tracked.append((index, kf.id, np.eye(4)))
         return FrameResult(index, "initialised", kf.pose, self._labels(observations, matches, frame.depth.shape),
                            len(features))
+
+    def _segment_planes(self) -> list:
+        """The map planes of the current segment (since the last re-initialisation). The re-initialised keyframe
+        sits at the last known pose, a guess: matching its planes to the older map from there let wrong matches
+        move the whole new segment (tum_fr1_rpy with network planes: 58 cm, ATE 23 cm), so each segment maps its
+        own planes and is tied to the older graph by the loose prior alone."""
+        return [lm for lm in self.map.planes if lm.segment == self.segment]
 
     def _is_keyframe(self, T, inliers, kf, observations, matches, n_pixels) -> bool:
         p = self.params
@@ -245,7 +255,7 @@ class PlanarSLAM:
         out = []
         for obs, lm in zip(observations, matches):
             if lm is None:
-                lm = self.map.new_plane(plane_to_world(kf.pose, obs.plane))
+                lm = self.map.new_plane(plane_to_world(kf.pose, obs.plane), self.segment)
                 self.backend.add_plane(lm.id, lm.plane)
             measured = obs.plane
             if plane_to_camera(kf.pose, lm.plane)[:3] @ measured[:3] < 0:

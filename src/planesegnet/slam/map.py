@@ -23,6 +23,7 @@ class PlaneLandmark:
     points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     colours: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.uint8))
     chunks: dict = field(default_factory=dict)
+    segment: int = 0  # the tracking segment (between re-initialisations) that created it
 
     @property
     def box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -44,8 +45,8 @@ class PlaneMap:
         self.planes: list[PlaneLandmark] = []
         self.other_chunks: dict = {}  # keyframe -> non-planar (camera points, colours), for the map picture
 
-    def new_plane(self, plane_world: np.ndarray) -> PlaneLandmark:
-        lm = PlaneLandmark(id=len(self.planes) + 1, plane=np.asarray(plane_world, np.float64))
+    def new_plane(self, plane_world: np.ndarray, segment: int = 0) -> PlaneLandmark:
+        lm = PlaneLandmark(id=len(self.planes) + 1, plane=np.asarray(plane_world, np.float64), segment=segment)
         self.planes.append(lm)
         return lm
 
