@@ -5,6 +5,7 @@ import contextlib
 import io
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,6 +137,28 @@ def test_damaged_frames_are_gaps(sequence, tmp_path, capsys):
     rows = {l.split()[0]: np.array(l.split()[1:4], float) for l in (out / "trajectory.txt").read_text().splitlines()
             if not l.startswith("#")}
     assert np.linalg.norm(rows[rgb_rows[15][0]] - rows[rgb_rows[14][0]]) < 0.005
+
+
+def test_two_lost_frames_reinitialise(sequence, tmp_path, capsys):
+    """Two black frames in a row: the tracker re-initialises (a second 'initialised' keyframe with a loose prior,
+    its own map planes) and finishes; one gap, starting at the first black frame (the frame after them may be
+    lost too: it is first tracked against the keyframe before the gap, and re-initialises only if that fails)."""
+    seq = tmp_path / "lost"
+    shutil.copytree(sequence, seq, ignore=shutil.ignore_patterns("labels"))
+    rgb_rows = [l.split() for l in (seq / "rgb.txt").read_text().splitlines() if not l.startswith("#")][:16]
+    depth_rows = [l.split() for l in (seq / "depth.txt").read_text().splitlines() if not l.startswith("#")][:16]
+    for i in (8, 9):
+        Image.fromarray(np.zeros((240, 320, 3), np.uint8)).save(seq / rgb_rows[i][1])
+    (seq / "rgb.txt").write_text("\n".join(" ".join(r) for r in rgb_rows) + "\n")
+    (seq / "depth.txt").write_text("\n".join(" ".join(r) for r in depth_rows) + "\n")
+    assert main(["slam", str(seq), "--out", str(tmp_path / "out"), "--planes", "labeller", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["status_counts"]["initialised"] == 2
+    (gap,) = report["gaps"]
+    assert gap["first"] == Path(rgb_rows[8][1]).stem and gap["frames"] >= 2
+    assert report["frames_tracked"] == 16 - gap["frames"]
+    planes = json.loads((tmp_path / "out" / "planes.json").read_text())
+    assert len(planes) == report["map_planes"] and planes  # both segments' planes are in the map
 
 
 @pytest.mark.parametrize("args", [["slam", "/nonexistent/sequence"], ["slam", "{tmp}"]])
