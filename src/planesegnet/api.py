@@ -14,7 +14,7 @@ from .config import ModelConfig, load_config
 from .errors import InputError, ModelFileError
 from .model.checkpoint import load_state_strict, read_model_file, save_model_file
 from .model.network import NetworkOutput, PlaneSegModel, build_model
-from .ops.letterbox import Letterbox, letterbox_image, to_input_tensor
+from .ops.letterbox import Letterbox, letterbox_resize, to_input_tensor
 from .ops.postprocess import Detections, assemble, detect
 from .structures import Planes
 
@@ -39,6 +39,8 @@ class PlaneSegNet:
 
     _fused = None      # inference copy of `network` (model/fuse.py), rebuilt when its weights change
     _fused_key = None
+    #: the layout of ``preprocess``'s output: channels_last for torch's convolutions (OnnxPlaneSegNet: dense NCHW)
+    input_channels_last = True
 
     def __init__(self, network: PlaneSegModel, cfg: ModelConfig, *, device="cpu", trained: bool = True,
                  source: str = "", metadata: Optional[dict] = None):
@@ -101,15 +103,17 @@ class PlaneSegNet:
         return self.cfg.input.height, self.cfg.input.width
 
     def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[Letterbox]]:
-        """list of (H, W, 3) uint8 RGB -> (B, 3, Hin, Win) normalised, letterboxes"""
+        """list of (H, W, 3) uint8 RGB -> (B, 3, Hin, Win) normalised (in ``input_channels_last`` layout),
+        letterboxes. Each image is resized, then normalised straight into the zeroed input (no padded copy)."""
         h, w = self.input_size
-        boxed, lbs = [], []
+        resized, lbs = [], []
         for rgb in images:
             _check_rgb(rgb)
-            b, lb = letterbox_image(rgb, h, w)
-            boxed.append(b)
+            r, lb = letterbox_resize(rgb, h, w)
+            resized.append(r)
             lbs.append(lb)
-        x = to_input_tensor(np.stack(boxed), lbs, self.cfg.input.mean, self.cfg.input.std)
+        x = to_input_tensor(resized, lbs, self.cfg.input.mean, self.cfg.input.std, size=(h, w),
+                            channels_last=self.input_channels_last)
         return x.to(self.device), lbs
 
     @property

@@ -3,7 +3,7 @@
 OnnxPlaneSegNet is a PlaneSegNet whose ``network`` is an ``OnnxGraph``: the exported network (fixed input size,
 outputs box_deltas, class_logits, coefficients, prototypes) run by an onnxruntime InferenceSession, returning the
 same ``NetworkOutput`` of torch tensors as the torch network. Pre-processing gives the torch runtime's input
-values bit for bit, written straight into the NCHW array the session reads (``OnnxPlaneSegNet.preprocess``);
+values bit for bit, written straight into the NCHW array the session reads (``input_channels_last``);
 post-processing (suppression, mask assembly, upsampling) is the torch runtime's own code, so both runtimes give
 the same planes up to float rounding. See planesegnet.engine.export for why post-processing stays outside the graph.
 
@@ -25,11 +25,10 @@ from typing import Optional, Sequence, Union
 import numpy as np
 import torch
 
-from ..api import PlaneSegNet, _check_rgb
+from ..api import PlaneSegNet
 from ..config import ModelConfig
 from ..errors import ModelFileError, PlaneSegError
 from ..model.network import NetworkOutput, PlaneSegModel, build_model
-from ..ops.letterbox import Letterbox, letterbox_resize, normalisation_lut, normalise_into
 from .export import OUTPUT_NAMES, export_config, export_proto, read_maskiou_head, read_onnx_metadata
 
 
@@ -170,13 +169,9 @@ class OnnxMaskScorer:
                                             providers=["CPUExecutionProvider"])
 
     def __call__(self, logits: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
-        from ..model.maskiou import box_shape_features, crop_resample
-
-        probs = torch.sigmoid(logits.float())
-        if probs.shape[0] == 0:
-            return probs.new_zeros((0,))
-        masks = crop_resample(probs, boxes.float(), size=self.head.size)
-        features = box_shape_features(boxes.float(), probs.shape[1:])
+        if logits.shape[0] == 0:
+            return logits.new_zeros((0,), dtype=torch.float32)
+        masks, features = self.head.inputs(logits, boxes)
         iou = self.session.run(None, {"masks": masks.contiguous().numpy(),
                                       "box_features": features.contiguous().numpy()})[0]
         return torch.from_numpy(iou[:, 0])
@@ -195,6 +190,7 @@ class OnnxPlaneSegNet(PlaneSegNet):
     exported from (None when loaded from a .onnx file); ``onnx_path`` the file (None when exported in memory)."""
 
     runtime = "onnx"
+    input_channels_last = False  # preprocess writes the dense NCHW array onnxruntime reads: no layout copy
     _scorer: Optional["OnnxMaskScorer"] = None
 
     def __init__(self, graph: OnnxGraph, cfg: ModelConfig, *, trained: bool = True, source: str = "",
@@ -208,21 +204,6 @@ class OnnxPlaneSegNet(PlaneSegNet):
         self.trained = trained
         self.source = source
         self.metadata = metadata or {}
-
-    def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, list[Letterbox]]:
-        """PlaneSegNet.preprocess (same values, bit for bit) straight into the dense NCHW float32 array that
-        onnxruntime reads: resize, then one look-up per pixel into the zeroed input; no padded uint8 copy, no
-        channels_last -> NCHW copy."""
-        h, w = self.input_size
-        out = np.zeros((len(images), 3, h, w), dtype=np.float32)
-        lut = normalisation_lut(self.cfg.input.mean, self.cfg.input.std)
-        lbs = []
-        for i, rgb in enumerate(images):
-            _check_rgb(rgb)
-            resized, lb = letterbox_resize(rgb, h, w)
-            normalise_into(out[i], resized, lb, lut, layout="nchw")
-            lbs.append(lb)
-        return torch.from_numpy(out), lbs
 
     def _mask_scorer(self):
         """PlaneSegNet._mask_scorer with the mask-IoU head in onnxruntime (``OnnxMaskScorer``, built once per

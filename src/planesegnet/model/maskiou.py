@@ -66,8 +66,13 @@ class MaskIoUHead(nn.Module):
         x = self.convs(masks).amax(dim=(2, 3))  # (N, C)
         return torch.sigmoid(self.fc(torch.cat([x, box_features.to(x.dtype)], dim=1))).squeeze(1)
 
+    def inputs(self, logits: torch.Tensor, boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the head reads for masks σ(logits) (N, Hp, Wp) cropped by boxes (N, 4) in prototype pixels: the
+        resampled crops (N, 1, S, S) and the box-shape features (N, 2)."""
+        probs = torch.sigmoid(logits.float())
+        return (crop_resample(probs, boxes.float(), size=self.size),
+                box_shape_features(boxes.float(), probs.shape[1:]))
+
     def score(self, logits: torch.Tensor, boxes: torch.Tensor) -> torch.Tensor:
         """Predicted IoU of masks σ(logits) (N, Hp, Wp) cropped by boxes (N, 4) in prototype pixels -> (N,)."""
-        probs = torch.sigmoid(logits.float())
-        return self(crop_resample(probs, boxes.float(), size=self.size),
-                    box_shape_features(boxes.float(), probs.shape[1:]))
+        return self(*self.inputs(logits, boxes))

@@ -90,20 +90,18 @@ def normalise_into(out: np.ndarray, image: np.ndarray, lb: Letterbox, lut: np.nd
         out[:, :rh, :rw] = values.transpose(2, 0, 1)
 
 
-def to_input_tensor(images: np.ndarray, lbs, mean, std, *, channels_last: bool = True) -> torch.Tensor:
-    """(B, H, W, 3) uint8 letterboxed -> (B, 3, H, W) float normalised; the padding is set to exactly 0 (mean).
+def to_input_tensor(images, lbs, mean, std, *, size=None, channels_last: bool = True) -> torch.Tensor:
+    """uint8 images, each letterboxed (B, H, W, 3) or only resized (``letterbox_resize``; then ``size`` = (H, W)
+    of the input) -> (B, 3, H, W) float normalised; the padding is set to exactly 0 (mean).
 
     channels_last (the torch runtime's layout) is a view of an NHWC array, no copy; channels_last=False gives a
     dense NCHW tensor (what onnxruntime reads). Same values either way, bit for bit those of
     ``(x.float() - mean) / std`` (``normalisation_lut``)."""
-    b, h, w, _ = images.shape
+    h, w = size if size is not None else images.shape[1:3]
     lut = normalisation_lut(mean, std)
-    if channels_last:
-        out = np.zeros((b, h, w, 3), dtype=np.float32)
-        for i, lb in enumerate(lbs):
-            normalise_into(out[i], images[i], lb, lut, layout="nhwc")
-        return torch.from_numpy(out).permute(0, 3, 1, 2)  # strides of channels_last
-    out = np.zeros((b, 3, h, w), dtype=np.float32)
-    for i, lb in enumerate(lbs):
-        normalise_into(out[i], images[i], lb, lut, layout="nchw")
-    return torch.from_numpy(out)
+    layout = "nhwc" if channels_last else "nchw"
+    out = np.zeros((len(lbs), h, w, 3) if channels_last else (len(lbs), 3, h, w), dtype=np.float32)
+    for i, (image, lb) in enumerate(zip(images, lbs)):
+        normalise_into(out[i], image, lb, lut, layout=layout)
+    x = torch.from_numpy(out)
+    return x.permute(0, 3, 1, 2) if channels_last else x  # channels_last: NHWC strides
