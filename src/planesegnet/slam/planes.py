@@ -34,6 +34,11 @@ class PlaneParams:
     fit_width: int = 320                  # network masks: planes fitted on masks and depth at most this wide
 
 
+def min_plane_px(params: PlaneParams, h: int, w: int) -> float:
+    """The fewest pixels (of the mask, and of its valid depth) a plane observation needs in an h×w frame."""
+    return max(params.min_area_fraction * h * w, 30)
+
+
 @dataclass
 class PlaneObservation:
     """plane (4,) [nx, ny, nz, d] camera frame, d ≥ 0; sigmas (3,) (σ_n, σ_n, σ_d); mask (H, W) bool;
@@ -52,7 +57,7 @@ def observations_from_masks(masks: np.ndarray, planes: np.ndarray, depth: np.nda
     """Masks (N, H, W) bool with planes (N, 4) (NaN rows skipped) -> observations with their uncertainty."""
     h, w = depth.shape
     out = []
-    min_px = max(params.min_area_fraction * h * w, 30)
+    min_px = min_plane_px(params, h, w)
     valid = depth > 0
     for mask, plane in zip(masks, planes):
         if not np.all(np.isfinite(plane)):
@@ -125,7 +130,7 @@ class LabellerPlanes:
         planes = found.planes.numpy().astype(np.float64)
         # masks that cannot reach the minimum area at full size (each small pixel becomes at most (s+1)² pixels)
         # are left out before the upsampling; observations_from_masks would drop them anyway
-        big = masks.reshape(len(masks), -1).sum(1) * (s + 1) ** 2 >= max(self.params.min_area_fraction * h * w, 30)
+        big = masks.reshape(len(masks), -1).sum(1) * (s + 1) ** 2 >= min_plane_px(self.params, h, w)
         masks, planes = masks[big], planes[big]
         if s > 1 and len(masks):
             masks = np.stack([cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
