@@ -8,8 +8,8 @@ The graph takes one (1, 3, H, W) float32 image normalised like PlaneSegNet.prepr
 (box_deltas, class_logits, coefficients, prototypes); suppression and mask assembly run after it in the same code as
 the torch runtime. The model config is stored in the file's metadata, so the .onnx file alone is a model:
   python -c "from planesegnet.engine.onnx_runtime import OnnxPlaneSegNet; m = OnnxPlaneSegNet.from_file('model.onnx')"
---int8: static quantisation (onnxruntime, QDQ, per-channel) calibrated on your images; ~2.5x faster on CPUs with
-VNNI, no faster on AVX2-only CPUs. The printed check shows what it costs against the fp32 network."""
+--int8: static quantisation (onnxruntime, QDQ, per-channel) calibrated on your images; ~2.4x faster on CPUs with
+VNNI, 1.4-1.6x on AVX2-only ones (measured). The printed check shows what it costs against the fp32 network."""
 
 
 def add_arguments(p):

@@ -234,8 +234,8 @@ def quantize_int8(fp32_path, out_path, calibration: Sequence[np.ndarray], *, per
 
     calibration: normalised network inputs, each (1, 3, H, W) float32 (``PlaneSegNet.preprocess`` output), from
     images like those the model will see; a few dozen suffice. The metadata_props are kept, with
-    ``planesegnet.quantization`` added. On CPUs with VNNI (AVX-512 VNNI / AVX-VNNI) this is ~2.5x faster than fp32
-    for the lite network; on AVX2-only CPUs int8 brings no speed-up.
+    ``planesegnet.quantization`` added. Measured on the lite network (docs/BENCHMARKS.md): ~2.4x faster than fp32
+    on a CPU with VNNI (Xeon, AVX-512 VNNI), 1.4-1.6x on an AVX2-only one (Zen 3).
 
     reduce_range (default): weights in [-64, 64] (7 bits) instead of [-127, 127], so that the int8 file computes
     the same on every x86 CPU. Without VNNI (AVX2, AVX-512 before Cascade Lake) onnxruntime's u8·s8 kernels sum
