@@ -18,6 +18,8 @@ EXAMPLES = """\
       a validation set: a different seed never repeats frames of another seed
   planeseg label --rgbd synth-val --out synth-val-labelled
       label the synthetic depth with NDT-RANSAC and compare with synth-val/annotations.json
+  planeseg synth synth-photo --count 3000 --seed 5000 --photo-textures tum_train_rgb --min-plane-area 0.01
+      a fraction of walls, floors, cabinet fronts and table tops textured with crops of real photos
   planeseg synth seq --sequence 60 --seed 0 --size 320x240
       one scene along a smooth camera path, TUM layout (rgb.txt, depth.txt, groundtruth.txt) with global plane
       ids in labels/ and world planes in planes.json, for `planeseg slam seq --out seq-slam`
@@ -39,6 +41,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--sequence", default=None, metavar="N",
                         help="instead of independent frames: N frames of one scene along a smooth camera path, "
                              "TUM layout with exact poses (groundtruth.txt) and frame-to-frame plane ids")
+    parser.add_argument("--photo-textures", default=None, metavar="DIR",
+                        help="folder of real photos: a fraction of the walls, floors, cabinet fronts and table tops "
+                             "get a random crop of one as texture (ground truth unchanged); use only photos whose "
+                             "licence allows what you do with the frames")
+    parser.add_argument("--photo-fraction", default="0.5", metavar="F",
+                        help="with --photo-textures: chance that a surface material gets a photo (default 0.5)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -51,8 +59,17 @@ def run(args) -> int:
                                                          requirement="must be a positive number of pixels")
     min_area = None if args.min_plane_area is None else parse_float(
         "--min-plane-area", args.min_plane_area, ok=lambda v: 0.0 <= v < 1.0, requirement="must be in [0, 1)")
+    photo_fraction = parse_float("--photo-fraction", args.photo_fraction, ok=lambda v: 0.0 <= v <= 1.0,
+                                 requirement="must be in [0, 1]")
     from pathlib import Path
 
+    photos = None
+    if args.photo_textures is not None:
+        if args.sequence is not None:
+            raise InputError("--photo-textures: not available with --sequence")
+        from ..synth.photo import PhotoBank
+
+        photos = PhotoBank(args.photo_textures)  # a missing or empty folder: InputError naming it
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
@@ -72,9 +89,10 @@ def run(args) -> int:
 
     start = time.perf_counter()
     generate_dataset(out, count=count, seed=seed, width=width, height=height, workers=workers,
-                     progress=not args.quiet, focal_px=focal,
-                     min_plane_area=min_area)
+                     progress=not args.quiet, focal_px=focal, min_plane_area=min_area,
+                     photo_textures=None if photos is None else photos.folder, photo_fraction=photo_fraction)
     seconds = time.perf_counter() - start
+    textured = "" if photos is None else f", photo textures from {len(photos)} photos in {photos.folder}"
     print(f"wrote {count} frames {width}x{height} to {out}/ (annotations.json, rgb/, depth/, depth_clean/, labels/) "
-          f"in {seconds:.1f} s")
+          f"in {seconds:.1f} s{textured}")
     return 0

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from ..utils import rle
 from ..utils.io import write_image_atomic, write_json_atomic
+from .photo import photo_bank
 from .render import SynthFrame, default_min_instance_pixels, render_scene
 
 DEPTH_SCALE = 1000.0  # PNG units per metre (millimetres)
@@ -76,9 +77,11 @@ def frame_annotations(frame: SynthFrame) -> list[dict]:
 
 def _write_frame(task) -> tuple[dict, list[dict]]:
     """Render one frame and write its images; returns (image entry, annotations). Runs in worker processes."""
-    index, seed, out_dir, width, height, focal_px, stem, min_px = task
+    index, seed, out_dir, width, height, focal_px, stem, min_px, photo_dir, photo_fraction = task
     out_dir = Path(out_dir)
-    frame = render_scene(seed, width, height, focal_px=focal_px, min_instance_pixels=min_px)
+    photos = None if photo_dir is None else photo_bank(photo_dir)
+    frame = render_scene(seed, width, height, focal_px=focal_px, min_instance_pixels=min_px, photo_textures=photos,
+                         photo_fraction=photo_fraction)
     write_image_atomic(out_dir / "rgb" / f"{stem}.png", frame.rgb, compress_level=_PNG_LEVEL)
     write_image_atomic(out_dir / "depth" / f"{stem}.png", _depth_png(frame.depth), compress_level=_PNG_LEVEL)
     write_image_atomic(out_dir / "depth_clean" / f"{stem}.png", _depth_png(frame.depth_clean),
@@ -96,6 +99,8 @@ def _write_frame(task) -> tuple[dict, list[dict]]:
         "room": frame.room_kind,
         "intrinsics": frame.intrinsics,
     }
+    if photos is not None:
+        image["photos"] = [Path(f).name for f in frame.photos]
     return image, frame_annotations(frame)
 
 
@@ -123,7 +128,8 @@ def _single_threaded_children():
 
 def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int, workers: int = 1,
                      progress: bool = True, focal_px: float | None = None,
-                     min_plane_area: float | None = None) -> Path:
+                     min_plane_area: float | None = None, photo_textures=None,
+                     photo_fraction: float = 0.5) -> Path:
     """Render ``count`` frames into ``out_dir`` (layout in the module docstring) and return its path.
 
     Frames are written as they finish (each file atomically); ``annotations.json`` is written last, so
@@ -132,6 +138,9 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
     ``min_plane_area``: planes visible on less than this fraction of the image are labelled 0 and get no
     annotation (default None: render_scene's 0.05 %). 0.01 gives the statistics of the real plane datasets
     of the paper's Table I (docs/DATA.md).
+    ``photo_textures``: a folder of photos; each material of the walls, floors, cabinet fronts and table tops
+    gets a crop of one with probability ``photo_fraction`` (``planesegnet.synth.photo``). Ground truth and
+    depth are those of the same seed without photos; each image entry lists its ``photos`` (file names).
     """
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
@@ -146,9 +155,15 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
     if min_plane_area is not None and not 0.0 <= min_plane_area < 1.0:
         raise ValueError(f"min_plane_area must be a fraction of the image in [0, 1), got {min_plane_area}")
     min_px = None if min_plane_area is None else max(1, int(np.ceil(min_plane_area * width * height)))
+    photo_dir = None
+    if photo_textures is not None:
+        if not 0.0 <= photo_fraction <= 1.0:
+            raise ValueError(f"photo_fraction must be in [0, 1], got {photo_fraction}")
+        photo_dir = str(Path(photo_textures).resolve())
+        photos = photo_bank(photo_dir)  # a missing or empty folder fails here, before anything is written
     digits = max(6, len(str(count - 1)))
-    tasks = [(i, frame_seed(seed, i), str(out_dir), width, height, focal, f"{i:0{digits}d}", min_px)
-             for i in range(count)]
+    tasks = [(i, frame_seed(seed, i), str(out_dir), width, height, focal, f"{i:0{digits}d}", min_px,
+              photo_dir, photo_fraction) for i in range(count)]
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "intrinsics.json", {"fx": focal, "fy": focal, "cx": width / 2.0, "cy": height / 2.0,
                                                     "width": width, "height": height, "depth_scale": DEPTH_SCALE},
@@ -195,5 +210,9 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         "annotations": coco_annotations,
         "categories": [{"id": 1, "name": "plane", "supercategory": "plane"}],
     }
+    if photo_dir is not None:
+        coco["info"]["photo_textures"] = {"folder": photo_dir, "photos": len(photos), "fraction": photo_fraction,
+                                          "surfaces": "walls, floors, cabinet/drawer/counter fronts, table/desk "
+                                                      "tops (planesegnet.synth.photo.PHOTO_SURFACES)"}
     write_json_atomic(out_dir / "annotations.json", coco)
     return out_dir

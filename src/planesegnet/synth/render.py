@@ -614,6 +614,7 @@ class SynthFrame:
     normals      (H, W, 3) float32 camera-frame unit normals facing the camera
     part_names   (K,) what each instance is ("floor", "cabinet.front", ...)
     camera_pose  (4, 4) float64 world-from-camera (world: z up, metres)
+    photos       the photo files of its photo textures (``photo_textures``), one per textured material
     """
 
     rgb: np.ndarray
@@ -627,6 +628,7 @@ class SynthFrame:
     part_names: list
     camera_pose: np.ndarray
     room_kind: str = ""
+    photos: list = field(default_factory=list)
 
     @property
     def height(self) -> int:
@@ -677,7 +679,8 @@ def _preview_score(scene: Scene, cam: Camera) -> tuple[bool, float]:
 
 
 def render_scene(seed: int, width: int, height: int, *, focal_px: float | None = None,
-                 min_instance_pixels: int | None = None, timings: dict | None = None) -> SynthFrame:
+                 min_instance_pixels: int | None = None, timings: dict | None = None,
+                 photo_textures=None, photo_fraction: float = 0.5) -> SynthFrame:
     """Render synthetic indoor frame number ``seed`` at ``width`` × ``height`` pixels.
 
     The frame is a pure function of (seed, width, height, focal_px): the scene layout, textures, light,
@@ -685,6 +688,11 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
     None draws 0.9·W·U(0.88, 1.12) from the seed. The principal point is the image centre (W/2, H/2).
     Planar instances with fewer than ``min_instance_pixels`` pixels (default: 0.05 % of the image,
     at least 20) are labelled 0. ``timings``, if given, receives seconds per stage.
+
+    ``photo_textures`` (a :class:`planesegnet.synth.photo.PhotoBank` or a folder of photos): each material of the
+    walls, floors, cabinet fronts and table tops gets a crop of one of its photos with probability
+    ``photo_fraction`` (``photo.apply_photo_textures``), drawn from a generator of its own: the frame's depth,
+    labels and planes are those without photos, only ``rgb`` changes.
     """
     import time
 
@@ -696,6 +704,13 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
 
     rng = np.random.default_rng(int(seed))
     scene, room, targets = build_scene(rng)
+    if photo_textures is not None:
+        from .photo import PhotoBank, apply_photo_textures, photo_rng
+
+        bank = photo_textures if isinstance(photo_textures, PhotoBank) else PhotoBank(photo_textures)
+        photos = [t.source for t in apply_photo_textures(scene, bank, photo_rng(seed), photo_fraction)]
+    else:
+        photos = []
     focal_rng = rng.uniform(0.88, 1.12)  # always drawn, so focal_px does not shift the other draws
     fx = float(focal_px) if focal_px is not None else 0.9 * width * focal_rng
     cx, cy = width / 2.0, height / 2.0
@@ -746,4 +761,4 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
     return SynthFrame(rgb=rgb, depth=depth, depth_clean=depth_clean, labels=labels, planes=planes,
                       intrinsics=cam.intrinsics, seed=int(seed), normals=shading.normals,
                       part_names=[scene.surfaces[i].name for i in keep], camera_pose=pose,
-                      room_kind=scene.info.get("room", ""))
+                      room_kind=scene.info.get("room", ""), photos=photos)
