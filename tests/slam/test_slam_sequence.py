@@ -77,6 +77,7 @@ def test_map_ids_match_ground_truth_one_to_one(sequence, labeller_run):
     far planes; their absence is the segmenter's, not the map's)."""
     out, _ = labeller_run
     planes = {p["id"]: tuple(np.round(p["plane"], 6)) for p in json.loads((sequence / "planes.json").read_text())}
+    map_planes = {p["id"]: np.array(p["plane"]) for p in json.loads((out / "planes.json").read_text())}
     physical = {}
     canonical = np.zeros(max(planes) + 1, np.int64)
     for g, plane in planes.items():
@@ -89,6 +90,7 @@ def test_map_ids_match_ground_truth_one_to_one(sequence, labeller_run):
     for name in names:
         gt = canonical[_labels(sequence, name)]
         est = _labels(out, name)
+        assert set(np.unique(est)) - {0} <= set(map_planes), "a label names a map plane planes.json lacks"
         for g in np.unique(gt):
             sel = gt == g
             if g == 0 or sel.sum() < min_px or (est[sel] > 0).mean() < 0.5:
@@ -102,14 +104,23 @@ def test_map_ids_match_ground_truth_one_to_one(sequence, labeller_run):
     assert len(often) >= 8  # the scene shows many planes; fewer means the fixture is not the scene tested
     owner = {}
     for g in often:
+        total = sum(votes[g].values())
         m, c = max(votes[g].items(), key=lambda mc: mc[1])
-        # one map plane carries most of this plane's labelled pixels. Not all: a plane the labeller sees in two
-        # pieces in one frame (a wall cut by the armchair in front of it, in frame 0 here) becomes two map planes,
-        # which are never merged (docs/SLAM.md, Limits); the worst plane here keeps 79 % in its main map plane.
-        # Ids that drift (a plane re-found as a new map plane) spread a plane over several ids and fail this
-        assert c >= 0.75 * sum(votes[g].values()), (g, votes[g])
+        # one map plane carries most of this plane's labelled pixels; the rest are labeller masks that bridge
+        # two neighbouring surfaces (a plane fitted between two walls 13 degrees apart, its own map plane) and
+        # border pixels. Ids that drift (a plane re-found as a new map plane) spread a plane over several ids
+        assert c > 0.5 * total, (g, votes[g])
         assert m not in owner, f"ground-truth planes {owner.get(m)} and {g} share map plane {m}"
         owner[m] = g
+        # and no second map plane is the same surface: a map plane labelling >= 1 % of this plane's pixels with
+        # the dominant one's parameters (within 3 degrees and 3 cm: the labeller's fits of one surface scatter
+        # by ~1 degree and < 2 cm on the far wall; the bridging planes are 7 degrees off) is a split that was
+        # not merged, e.g. the back wall, seen in two pieces behind an armchair in frame 0
+        n, d = map_planes[m][:3], map_planes[m][3]
+        for k, ck in votes[g].items():
+            cos = n @ map_planes[k][:3]
+            same = np.degrees(np.arccos(min(1.0, abs(cos)))) < 3 and abs(d - np.sign(cos) * map_planes[k][3]) < 0.03
+            assert k == m or ck < 0.01 * total or not same, f"ground-truth plane {g} is map planes {m} and {k}"
 
 
 def test_damaged_frames_are_gaps(sequence, tmp_path, capsys):
@@ -140,13 +151,16 @@ def test_damaged_frames_are_gaps(sequence, tmp_path, capsys):
 
 
 def test_two_lost_frames_reinitialise(sequence, tmp_path, capsys):
-    """Two black frames in a row: the tracker re-initialises (a second 'initialised' keyframe with a loose prior,
-    its own map planes) and finishes; one gap, starting at the first black frame (the frame after them may be
-    lost too: it is first tracked against the keyframe before the gap, and re-initialises only if that fails)."""
+    """A cut in the recording: two black frames, then the camera 35 frames further on its path. The tracker
+    re-initialises (a second 'initialised' keyframe with a loose prior, its own map planes) and finishes; one
+    gap, starting at the first black frame (the frame after them is lost too: it is first tracked against the
+    recent keyframes, and re-initialises only when that fails; after two black frames alone the next frame is
+    tracked against the keyframe before them, as it should, with no re-initialisation)."""
     seq = tmp_path / "lost"
     shutil.copytree(sequence, seq, ignore=shutil.ignore_patterns("labels"))
-    rgb_rows = [l.split() for l in (seq / "rgb.txt").read_text().splitlines() if not l.startswith("#")][:16]
-    depth_rows = [l.split() for l in (seq / "depth.txt").read_text().splitlines() if not l.startswith("#")][:16]
+    rgb_rows = [l.split() for l in (seq / "rgb.txt").read_text().splitlines() if not l.startswith("#")]
+    depth_rows = [l.split() for l in (seq / "depth.txt").read_text().splitlines() if not l.startswith("#")]
+    rgb_rows, depth_rows = rgb_rows[:10] + rgb_rows[45:51], depth_rows[:10] + depth_rows[45:51]
     for i in (8, 9):
         Image.fromarray(np.zeros((240, 320, 3), np.uint8)).save(seq / rgb_rows[i][1])
     (seq / "rgb.txt").write_text("\n".join(" ".join(r) for r in rgb_rows) + "\n")
@@ -159,6 +173,13 @@ def test_two_lost_frames_reinitialise(sequence, tmp_path, capsys):
     assert report["frames_tracked"] == 16 - gap["frames"]
     planes = json.loads((tmp_path / "out" / "planes.json").read_text())
     assert len(planes) == report["map_planes"] and planes  # both segments' planes are in the map
+    # the segments keep apart: the planes seen after the gap get new ids (the new segment starts at the last
+    # known pose, a guess; that segments are never merged is tested in test_map_merge.py)
+    def ids(rows):
+        return set().union(*(set(np.unique(_labels(tmp_path / "out", Path(r[1]).stem))) for r in rows)) - {0}
+
+    before, after = ids(rgb_rows[:8]), ids(rgb_rows[8 + gap["frames"]:])
+    assert before and after and not before & after
 
 
 @pytest.mark.parametrize("args", [["slam", "/nonexistent/sequence"], ["slam", "{tmp}"]])

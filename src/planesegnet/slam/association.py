@@ -7,7 +7,9 @@ whose visible map points, projected into the frame, overlap the observation's ma
 (intersection over the smaller of the two, on a coarse grid) is at least ``min_overlap``: coplanar but separate
 surfaces (two drawer fronts, a door in its wall) pass the gates but do not overlap. Where none of a candidate's
 points project into the frame, the observation's centroid must lie within ``near_m`` of the plane's extent.
-Each map plane takes at most one observation per frame (best overlap first); the rest become new planes.
+Each observation takes its best candidate. With ``one_per_plane`` a map plane takes at most one observation per
+frame (best overlap first) and the rest become new planes; by default a plane may take several (a wall the
+segmenter cuts in two behind an armchair: both pieces are the one map plane, once merged, slam/map.py).
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ class AssociationParams:
     grid_px: int = 8                 # coverage grid cell at 640 px width (scaled with the width)
     occlusion_m: float = 0.1         # projected map points this far behind the measured depth are hidden
     near_m: float = 0.3
+    one_per_plane: bool = False      # True: at most one observation per map plane and frame
 
 
 def _grid(mask, shape, cell) -> np.ndarray:
@@ -87,7 +90,7 @@ def associate(observations, landmarks, T_world_camera: np.ndarray, depth: np.nda
     result = [None] * len(observations)
     taken = set()
     for overlap, oi, li in sorted(scored, reverse=True):
-        if result[oi] is None and li not in taken:
+        if result[oi] is None and not (params.one_per_plane and li in taken):
             result[oi] = landmarks[li]
             taken.add(li)
     return result

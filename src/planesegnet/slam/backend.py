@@ -120,6 +120,24 @@ class GraphBackend:
             self.graph.add(gtsam.CustomFactor(robust, [X(k), L(j)], plane_observation_error(plane3(plane_camera))))
         self.n_plane_factors += 1
 
+    def add_plane_equality(self, j_keep: int, j_gone: int, sigmas=(1e-3, 1e-3, 1e-3)) -> None:
+        """Map planes j_keep and j_gone found to be one surface (slam/map.py, ``coplanar_adjacent``): a factor
+        on (L(j_keep), L(j_gone)) whose error is ``errorVector`` between the two (normal on the tangent plane,
+        offset), tight, so both variables become one plane and the observations of either constrain both."""
+        def error(factor, values, jacobians):
+            a = values.atOrientedPlane3(factor.keys()[0])
+            b = values.atOrientedPlane3(factor.keys()[1])
+            H_a = np.zeros((3, 3), order="F")
+            H_b = np.zeros((3, 3), order="F")
+            err = a.errorVector(b, H_a, H_b)
+            if jacobians is not None:
+                jacobians[0] = H_a
+                jacobians[1] = H_b
+            return err
+
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float))
+        self.graph.add(gtsam.CustomFactor(noise, [L(j_keep), L(j_gone)], error))
+
     # ------------------------------------------------------------------ solving
     def update(self) -> None:
         """Hand the new factors and variables to iSAM2 and refresh the estimate."""

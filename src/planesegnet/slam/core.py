@@ -21,7 +21,7 @@ import numpy as np
 from .association import AssociationParams, associate
 from .backend import BackendParams, GraphBackend
 from .geometry import inverse, plane_to_camera, plane_to_world, rotation_angle
-from .map import PlaneMap
+from .map import MergeParams, PlaneMap, coplanar_adjacent
 from .planes import NoPlanes, PlaneParams
 from .refine import RefineParams, depth_maps, refine_pose
 from .tracking import FeatureTracker, TrackingParams
@@ -34,6 +34,7 @@ class SlamParams:
     planes: PlaneParams = field(default_factory=PlaneParams)
     association: AssociationParams = field(default_factory=AssociationParams)
     backend: BackendParams = field(default_factory=BackendParams)
+    merge: Optional[MergeParams] = field(default_factory=MergeParams)  # None: map planes are never merged
     voxel_m: float = 0.02
     keyframe_translation_m: float = 0.10
     keyframe_rotation_deg: float = 10.0
@@ -57,6 +58,7 @@ class FrameResult:
     pose: Optional[np.ndarray] = None
     labels: Optional[np.ndarray] = None
     inliers: int = 0
+    ids: tuple = ()  # the map ids in labels
 
     @property
     def has_pose(self) -> bool:
@@ -169,12 +171,14 @@ class PlanarSLAM:
             self._add_other_points(new, frame, observations)
             self.backend.update()
             self._refresh()
+            matches = self._merge_planes(matches)
             pose, status = new.pose, "keyframe"
             self.tracked.append((index, new.id, np.eye(4)))
         else:
             self.tracked.append((index, kf.id, T_kf_cur))
         self.last_pose = pose
-        return FrameResult(index, status, pose, self._labels(observations, matches, (h, w)), inliers)
+        labels, ids = self._labels(observations, matches, (h, w))
+        return FrameResult(index, status, pose, labels, inliers, ids)
 
     # ------------------------------------------------------------------ steps
     def _track(self, kf: Keyframe, features, maps, K, width):
@@ -205,8 +209,8 @@ class PlanarSLAM:
         self._refresh()
         self.lost_in_a_row = 0
         self.tracked.append((index, kf.id, np.eye(4)))
-        return FrameResult(index, "initialised", kf.pose, self._labels(observations, matches, frame.depth.shape),
-                           len(features))
+        labels, ids = self._labels(observations, matches, frame.depth.shape)
+        return FrameResult(index, "initialised", kf.pose, labels, len(features), ids)
 
     def _segment_planes(self) -> list:
         """The map planes of the current segment (since the last re-initialisation). The re-initialised keyframe
@@ -279,19 +283,50 @@ class PlanarSLAM:
         pts = np.stack([(xs - K.cx) / K.fx * z, (ys - K.cy) / K.fy * z, z], 1)
         self.map.other_chunks[kf.id] = (pts, frame.rgb[ys, xs])
 
+    def _merge_planes(self, touched: list) -> list:
+        """Merge each map plane observed on this keyframe with any plane of its segment it is now coplanar with
+        and touches (slam/map.py); the graph gets a plane-equality factor per merge. Returns ``touched`` with
+        merged planes replaced by the plane they became part of. Planes of other segments are never merged (the
+        re-initialised segment's pose is a guess: its planes are kept apart, see ``_segment_planes``)."""
+        p = self.params.merge
+        if p is None:
+            return touched
+        merged = False
+        for lm in {id(m): m for m in touched if m is not None}.values():
+            lm = self.map.resolve(lm)
+            others = [o for o in self._segment_planes() if o is not lm]
+            if not others:
+                continue
+            planes = np.array([o.plane for o in others])
+            close = (planes[:, :3] @ lm.plane[:3] >= np.cos(np.deg2rad(p.max_angle_deg))) & \
+                (np.abs(planes[:, 3] - lm.plane[3]) <= 0.1)
+            for other in (others[i] for i in np.flatnonzero(close)):
+                if other in self.map.planes and coplanar_adjacent(lm, other, p):
+                    keep, gone = (lm, other) if lm.id < other.id else (other, lm)
+                    self.map.merge(keep, gone)
+                    self.backend.add_plane_equality(keep.id, gone.id)
+                    lm, merged = keep, True
+        if merged:
+            self.backend.update()
+            self._refresh()
+        return [None if m is None else self.map.resolve(m) for m in touched]
+
     def _refresh(self) -> None:
         for kf in self.keyframes:
             kf.pose = self.backend.pose(kf.id)
         for lm in self.map.planes:
             lm.plane = self.backend.plane(lm.id)
 
-    def _labels(self, observations, matches, shape) -> np.ndarray:
+    def _labels(self, observations, matches, shape) -> tuple[np.ndarray, tuple]:
+        """The frame's label image (map ids, 0 = none) and the ids in it."""
         labels = np.zeros(shape, np.uint16)
+        ids = set()
         for obs, lm in reversed(list(zip(observations, matches))):  # the first (best) observation wins overlaps
             if lm is not None:
                 labels[obs.mask] = lm.id
                 lm.observations += 1
-        return labels
+                ids.add(lm.id)
+        return labels, tuple(sorted(ids))
 
     # ------------------------------------------------------------------ results
     def trajectory(self) -> list[tuple[int, np.ndarray]]:

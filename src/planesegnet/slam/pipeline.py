@@ -60,6 +60,7 @@ class SlamPipeline:
         self.timestamps: list[float] = []
         self.statuses: list[str] = []
         self.reader_gt: dict[int, np.ndarray] = {}
+        self.label_ids: dict[str, tuple] = {}  # frame name -> the map ids in its label PNG
         self.seconds = 0.0
         self.prefetch = prefetch
         # seconds per stage, summed over frames, each in its own thread: read, planes (the plane source), features
@@ -71,6 +72,7 @@ class SlamPipeline:
     def run(self) -> dict:
         self.out.mkdir(parents=True, exist_ok=True)
         self._run_pipeline()
+        self._relabel_merged()
         poses = self.slam.trajectory()
         self.slam.map.rebuild(self.slam.keyframe_poses())
         self._write_trajectory(poses)
@@ -122,6 +124,7 @@ class SlamPipeline:
                     if frame.pose is not None:
                         self.reader_gt[i] = frame.pose
                     if result.labels is not None:
+                        self.label_ids[frame.name] = result.ids
                         writes.append(writer.submit(self._write_labels, frame.name, result.labels))
                     while writes and writes[0].done():
                         writes.popleft().result()  # re-raises a failed write here
@@ -146,6 +149,21 @@ class SlamPipeline:
         t0 = time.perf_counter()
         write_image_atomic(self.out / "labels" / f"{name}.png", labels, compress_level=1)
         self.timing["write"] += time.perf_counter() - t0
+
+    def _relabel_merged(self) -> None:
+        """Label PNGs written before two map planes were merged carry the retired id: rewrite those frames with
+        the id it was merged into, so every frame names one physical plane by one id."""
+        merged = self.slam.map.merged
+        if not merged:
+            return
+        from PIL import Image
+
+        lut = np.arange(max(max(merged), max(self.slam.map.by_id)) + 1, dtype=np.uint16)
+        lut[list(merged)] = list(merged.values())
+        for name, ids in self.label_ids.items():
+            if any(i in merged for i in ids):
+                path = self.out / "labels" / f"{name}.png"
+                self._write_labels(name, lut[np.asarray(Image.open(path))])
 
     def _write_trajectory(self, poses) -> None:
         from scipy.spatial.transform import Rotation
