@@ -64,7 +64,7 @@ def _scannet(out_dir: Path, min_area: float) -> Path:
     return path
 
 
-def sets(names: list[str], scratch: Path) -> list[tuple[str, str, Path, Path]]:
+def sets(names: list[str], scratch: Path, seven_every: int = 4) -> list[tuple[str, str, Path, Path]]:
     """(set, planes, annotation file, image root) for each requested set."""
     out = []
     tum = DATA / "labels_tum_fr1_rpy"
@@ -73,9 +73,10 @@ def sets(names: list[str], scratch: Path) -> list[tuple[str, str, Path, Path]]:
         out += [("TUM fr1_rpy hold-out", ">= 1 %", tum / "training_labels_holdout.json", tum),
                 ("TUM fr1_rpy hold-out", "all", tum / "annotations_holdout.json", tum)]
     if "7scenes" in names:
-        out += [("7-Scenes redkitchen", ">= 1 %", _subset(seven / "training_labels.json", scratch / "7s_1pct.json", 4),
-                 scratch),
-                ("7-Scenes redkitchen", "all", _subset(seven / "annotations.json", scratch / "7s_all.json", 4), scratch)]
+        out += [("7-Scenes redkitchen", ">= 1 %",
+                 _subset(seven / "training_labels.json", scratch / "7s_1pct.json", seven_every), scratch),
+                ("7-Scenes redkitchen", "all",
+                 _subset(seven / "annotations.json", scratch / "7s_all.json", seven_every), scratch)]
     if "scannet" in names:
         folder = scratch / "scannet"
         out += [("ScanNet (PlaneNet GT)", ">= 1 %", _scannet(folder, 0.01), folder),
@@ -172,12 +173,15 @@ def main(argv=None) -> int:
     p.add_argument("--rescore", default=None, help="pass --rescore to every eval (ablation)")
     p.add_argument("--no-analysis", action="store_true", help="skip the mask-vs-box analysis")
     p.add_argument("--out", default=None, help="write results.json here")
+    p.add_argument("--seven-every", type=int, default=4,
+                   help="7-Scenes: every N-th image of the label files (default 4, of all 500 frames labelled; 1 "
+                        "where only those frames were labelled, `planeseg label ... --shard 0/4`)")
     args = p.parse_args(argv)
     models = [m.split("=", 1) for m in args.model]
     scratch = Path(tempfile.mkdtemp(prefix="bench_real_"))
     table, results = [], {}
     extra = ("--rescore", args.rescore) if args.rescore else ()
-    for set_name, planes, ann, root in sets(args.sets.split(","), scratch):
+    for set_name, planes, ann, root in sets(args.sets.split(","), scratch, args.seven_every):
         for name, path in models:
             r = evaluate(path, ann, root, extra)
             # the void convention (docs/METRICS.md) where the labels have ignore regions; the same numbers elsewhere
@@ -197,7 +201,7 @@ def main(argv=None) -> int:
     if not args.no_analysis:
         print("\ndetections whose box is right (box IoU >= 0.5): mask IoU vs filling the box, precision, recall "
           "(medians), where the wrong pixels fall (mean share of the mask):")
-        for set_name, planes, ann, root in sets(args.sets.split(","), scratch):
+        for set_name, planes, ann, root in sets(args.sets.split(","), scratch, args.seven_every):
             if planes != ">= 1 %":
                 continue
             for name, path in models:
