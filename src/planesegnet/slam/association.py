@@ -60,6 +60,8 @@ def associate(observations, landmarks, T_world_camera: np.ndarray, depth: np.nda
     sigma_d = np.array([o.sigmas[2] for o in observations])
     gated = (np.abs(cos) >= cos_max) & (np.abs(d_lm - obs_planes[None, :, 3]) <= params.max_offset_m + 3 * sigma_d)
     rows = np.flatnonzero(gated.any(1))
+    if not len(rows):
+        return [None] * len(observations)
     covers = _coverages([landmarks[li] for li in rows], T_cam_world, depth, K, cell, params)   # (R, gh, gw)
     seen = covers.reshape(len(rows), -1).any(1)
     cols = np.flatnonzero(gated[rows[seen]].any(0)) if seen.any() else np.zeros(0, int)

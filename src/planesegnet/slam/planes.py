@@ -10,6 +10,11 @@ distance from the centroid c), the normal is known to about σ_n = σ_r / (s·�
 plane's distance at the camera centre, to σ_d = √(σ_r²/n + (|c|·σ_n)²). Depth noise is correlated between
 neighbouring pixels and real depth has a smooth bias, so n counts at most ``max_independent`` pixels and both
 sigmas have floors.
+
+Quality gate: a plane is used only if at least ``min_inlier_fraction`` of its mask's depth pixels lie within 3 σ_s
+of it, σ_s(z) = 1 mm + 1.5 mm/m²·z² the sensor's depth noise. The bundled network's masks on tum_fr1_rpy have a
+median fraction of 0.65 (the labeller's 0.90): many bleed over edges onto other surfaces, and their planes, though
+fitted robustly, were observations with the floors' confidence. Without the gate they cost 31 % of ATE there.
 """
 from __future__ import annotations
 
@@ -32,6 +37,11 @@ class PlaneParams:
     sample_points: int = 3000             # depth pixels per plane used for the fit statistics and the map
     labeller_width: int = 320             # the labeller runs on depth subsampled to at most this width
     fit_width: int = 320                  # network masks: planes fitted on masks and depth at most this wide
+    sensor_floor_m: float = 0.001         # depth noise of the sensor: σ_s(z) = floor + quadratic · z²
+    sensor_quadratic_per_m: float = 0.0015  # (the labeller's DepthNoise; Kinect-type sensors)
+    # a mask whose depth is mostly not on its plane (a network mask bleeding over an edge, a non-planar blob) is
+    # no observation: at least this fraction of its depth pixels must lie within 3 σ_s of the plane
+    min_inlier_fraction: float = 0.5
 
 
 def min_plane_px(params: PlaneParams, h: int, w: int) -> float:
@@ -79,8 +89,9 @@ def observations_from_masks(masks: np.ndarray, planes: np.ndarray, depth: np.nda
         pts = backproject_pixels(xs.astype(np.float64), ys.astype(np.float64), depth[ys, xs].astype(np.float64), K)
         r = pts @ plane[:3] + plane[3]
         sigma_r = 1.4826 * float(np.median(np.abs(r))) + 1e-4
+        sensor = params.sensor_floor_m + params.sensor_quadratic_per_m * np.square(pts[:, 2])
         inl = np.abs(r) < 3 * sigma_r
-        if inl.sum() < 30:
+        if inl.sum() < 30 or np.mean(np.abs(r) < 3 * sensor) < params.min_inlier_fraction:
             continue
         pts_in = pts[inl]
         c = pts_in.mean(0)
