@@ -4,6 +4,7 @@ RGB-D odometry (frame to frame, hybrid photometric + geometric term) as the anch
     .venv/bin/python bench/bench_slam.py                         # both sequences, all modes, Markdown table
     .venv/bin/python bench/bench_slam.py --sequences tum_fr1_rpy --modes none labeller --json
     .venv/bin/python bench/bench_slam.py --limit 100             # a quick look
+    .venv/bin/python bench/bench_slam.py --modes none --set extra_links=3 keyframe_rotation_deg=15  # SlamParams
 
 Sequences are read from ../shared/data/sequences (override with --root), each once into memory (the 7-Scenes
 reader registers depth to colour at ~0.3-0.6 s a frame; its ms/frame is printed), so every mode runs on the same
@@ -27,6 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 from planesegnet.data.rgbd import open_rgbd  # noqa: E402
+from planesegnet.slam.core import SlamParams  # noqa: E402
 from planesegnet.slam.evaluation import evaluate  # noqa: E402
 from planesegnet.slam.pipeline import SlamPipeline, frame_timestamp  # noqa: E402
 from planesegnet.slam.planes import plane_source  # noqa: E402
@@ -51,9 +53,28 @@ class CachedReader:
         return self.frames[i]
 
 
-def run_slam(reader, mode: str, limit, model=None) -> dict:
+def slam_params(settings) -> SlamParams:
+    """SlamParams with ``name=value`` overrides (dotted for the parts: ``planes.min_inlier_fraction=0.7``,
+    ``merge=None``); values are Python literals."""
+    import ast
+
+    params = SlamParams()
+    for item in settings or []:
+        name, _, value = item.partition("=")
+        *path, field = name.split(".")
+        obj = params
+        for part in path:
+            obj = getattr(obj, part)
+        if not hasattr(obj, field):
+            raise SystemExit(f"bench_slam: --set {item}: {type(obj).__name__} has no field {field!r}")
+        setattr(obj, field, ast.literal_eval(value))
+    return params
+
+
+def run_slam(reader, mode: str, limit, model=None, params=None) -> dict:
     with tempfile.TemporaryDirectory(prefix="bench_slam_") as out:
-        report = SlamPipeline(reader, out, planes=plane_source(mode, model), progress=False, limit=limit).run()
+        pl = plane_source(mode, model, params.planes if params else None)
+        report = SlamPipeline(reader, out, planes=pl, params=params, progress=False, limit=limit).run()
     return {k: report.get(k) for k in ("ate_rmse_m", "rpe_rmse_m", "rpe_rmse_deg", "fps", "fps_slam", "frames",
                                        "frames_tracked", "keyframes", "map_planes", "timing_s")} | \
         {"gaps": len(report["gaps"]), "planes_ms": round(1000 * report["timing_s"]["planes"] / report["frames"], 1)}
@@ -102,8 +123,10 @@ def main() -> int:
     ap.add_argument("--model", default=None, help="model file for the network mode (default: bundled)")
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--set", nargs="+", metavar="NAME=VALUE", help="SlamParams overrides, e.g. extra_links=3")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    params = slam_params(args.set)
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import cv2
     import torch
@@ -121,7 +144,7 @@ def main() -> int:
         for mode in args.modes:
             try:
                 r = run_open3d(reader, args.limit) if mode == "open3d" else run_slam(reader, mode, args.limit,
-                                                                                     args.model)
+                                                                                     args.model, params)
             except ImportError as e:
                 print(f"skip {mode}: {e}", file=sys.stderr)
                 continue

@@ -37,12 +37,12 @@ class SlamParams:
     merge: Optional[MergeParams] = field(default_factory=MergeParams)  # None: map planes are never merged
     voxel_m: float = 0.02
     keyframe_translation_m: float = 0.10
-    keyframe_rotation_deg: float = 10.0
+    keyframe_rotation_deg: float = 15.0   # tum_fr1_rpy: 100 keyframes of 362 frames (10 deg: 119); BENCHMARKS
     keyframe_inlier_fraction: float = 0.5     # of the first frame's inliers against the keyframe
     keyframe_new_plane_fraction: float = 0.10  # an unmatched plane this big (of the image) makes a keyframe
     odometry_sigmas: tuple = (0.003, 0.003, 0.003, 0.006, 0.006, 0.006)  # PnP only: rad ×3, m ×3 at 100 inliers
     odometry_sigma_floor: tuple = (2e-4, 2e-4, 2e-4, 3e-4, 3e-4, 3e-4)  # added to the ICP covariance
-    extra_links: int = 2                     # a new keyframe is also tracked against this many older ones
+    extra_links: int = 3                     # a new keyframe is also tracked against this many older ones
     relocalise_keyframes: int = 5
     reinit_after_lost: int = 2
     min_depth_fraction: float = 0.05
