@@ -299,7 +299,7 @@ class PlanarSLAM:
                 continue
             planes = np.array([o.plane for o in others])
             close = (planes[:, :3] @ lm.plane[:3] >= np.cos(np.deg2rad(p.max_angle_deg))) & \
-                (np.abs(planes[:, 3] - lm.plane[3]) <= 0.1)
+                (np.abs(planes[:, 3] - lm.plane[3]) <= p.candidate_offset_m)
             for other in (others[i] for i in np.flatnonzero(close)):
                 if other in self.map.planes and coplanar_adjacent(lm, other, p):
                     keep, gone = (lm, other) if lm.id < other.id else (other, lm)

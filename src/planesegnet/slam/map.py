@@ -51,6 +51,7 @@ class MergeParams:
     max_offset_m: float = 0.01     # each plane's points: median distance from the other plane minus from its own
     contact_m: float = 0.045       # adjacent: points of the two within this distance (~2 voxels of 2 cm) ...
     min_contact: int = 10          # ... at least this many of the smaller plane's points
+    candidate_offset_m: float = 0.1  # candidates for the test: plane offsets d at most this far apart
 
 
 def coplanar_adjacent(a: PlaneLandmark, b: PlaneLandmark, params: MergeParams) -> bool:

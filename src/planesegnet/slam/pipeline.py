@@ -158,7 +158,7 @@ class SlamPipeline:
             return
         from PIL import Image
 
-        lut = np.arange(max(max(merged), max(self.slam.map.by_id)) + 1, dtype=np.uint16)
+        lut = np.arange(max(self.slam.map.by_id) + 1, dtype=np.uint16)  # by_id: every id ever made
         lut[list(merged)] = list(merged.values())
         for name, ids in self.label_ids.items():
             if any(i in merged for i in ids):

@@ -87,11 +87,11 @@ def observations_from_masks(masks: np.ndarray, planes: np.ndarray, depth: np.nda
             pick = rng.choice(len(ys), params.sample_points, replace=False)
             ys, xs = ys[pick], xs[pick]
         pts = backproject_pixels(xs.astype(np.float64), ys.astype(np.float64), depth[ys, xs].astype(np.float64), K)
-        r = pts @ plane[:3] + plane[3]
-        sigma_r = 1.4826 * float(np.median(np.abs(r))) + 1e-4
+        abs_r = np.abs(pts @ plane[:3] + plane[3])  # distances of the mask's depth points from its plane
+        sigma_r = 1.4826 * float(np.median(abs_r)) + 1e-4
         sensor = params.sensor_floor_m + params.sensor_quadratic_per_m * np.square(pts[:, 2])
-        inl = np.abs(r) < 3 * sigma_r
-        if inl.sum() < 30 or np.mean(np.abs(r) < 3 * sensor) < params.min_inlier_fraction:
+        inl = abs_r < 3 * sigma_r
+        if inl.sum() < 30 or np.mean(abs_r < 3 * sensor) < params.min_inlier_fraction:
             continue
         pts_in = pts[inl]
         c = pts_in.mean(0)
