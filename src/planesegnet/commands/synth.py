@@ -67,9 +67,10 @@ def run(args) -> int:
     if args.photo_textures is not None:
         if args.sequence is not None:
             raise InputError("--photo-textures: not available with --sequence")
-        from ..synth.photo import PhotoBank
+        from ..synth.photo import photo_bank
 
-        photos = PhotoBank(args.photo_textures)  # a missing or empty folder: InputError naming it
+        # a missing or empty folder: InputError naming it; the same cached bank generate_dataset looks up
+        photos = photo_bank(str(Path(args.photo_textures).resolve()))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
