@@ -64,11 +64,12 @@ def _scannet(out_dir: Path, min_area: float) -> Path:
     return path
 
 
-def sets(names: list[str], scratch: Path, seven_every: int = 4) -> list[tuple[str, str, Path, Path]]:
+def sets(names: list[str], scratch: Path, seven_every: int = 4, *, tum: Path | None = None,
+         seven: Path | None = None) -> list[tuple[str, str, Path, Path]]:
     """(set, planes, annotation file, image root) for each requested set."""
     out = []
-    tum = DATA / "labels_tum_fr1_rpy"
-    seven = DATA / "labels_7scenes"
+    tum = tum or DATA / "labels_tum_fr1_rpy"
+    seven = seven or DATA / "labels_7scenes"
     if "tum" in names:
         out += [("TUM fr1_rpy hold-out", ">= 1 %", tum / "training_labels_holdout.json", tum),
                 ("TUM fr1_rpy hold-out", "all", tum / "annotations_holdout.json", tum)]
@@ -176,12 +177,18 @@ def main(argv=None) -> int:
     p.add_argument("--seven-every", type=int, default=4,
                    help="7-Scenes: every N-th image of the label files (default 4, of all 500 frames labelled; 1 "
                         "where only those frames were labelled, `planeseg label ... --shard 0/4`)")
+    p.add_argument("--tum", type=Path, default=None, metavar="DIR",
+                   help="TUM labeller folder (default /work/data/labels_tum_fr1_rpy; the depth field of view: "
+                        "/work/data/labels_tum_fr1_rpy_fov, labelled with --crop auto)")
+    p.add_argument("--seven", type=Path, default=None, metavar="DIR",
+                   help="7-Scenes labeller folder (default /work/data/labels_7scenes; or labels_7scenes_fov)")
     args = p.parse_args(argv)
     models = [m.split("=", 1) for m in args.model]
     scratch = Path(tempfile.mkdtemp(prefix="bench_real_"))
     table, results = [], {}
     extra = ("--rescore", args.rescore) if args.rescore else ()
-    for set_name, planes, ann, root in sets(args.sets.split(","), scratch, args.seven_every):
+    for set_name, planes, ann, root in sets(args.sets.split(","), scratch, args.seven_every, tum=args.tum,
+                                               seven=args.seven):
         for name, path in models:
             r = evaluate(path, ann, root, extra)
             # the void convention (docs/METRICS.md) where the labels have ignore regions; the same numbers elsewhere
@@ -201,7 +208,8 @@ def main(argv=None) -> int:
     if not args.no_analysis:
         print("\ndetections whose box is right (box IoU >= 0.5): mask IoU vs filling the box, precision, recall "
           "(medians), where the wrong pixels fall (mean share of the mask):")
-        for set_name, planes, ann, root in sets(args.sets.split(","), scratch, args.seven_every):
+        for set_name, planes, ann, root in sets(args.sets.split(","), scratch, args.seven_every, tum=args.tum,
+                                               seven=args.seven):
             if planes != ">= 1 %":
                 continue
             for name, path in models:

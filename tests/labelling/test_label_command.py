@@ -132,3 +132,41 @@ def test_resume_after_kill_gives_the_same_annotations(tmp_path, scene, pitch):
         Image.open(out / "labels" / f"{f.stem}.png").load()
     assert main(["label", "--rgbd", str(data), "--out", str(out), "--resume", "--quiet"]) == 0
     assert _load(out / "annotations.json") == _load(ref / "annotations.json")
+
+
+def test_crop_cuts_frames_labels_and_training_labels(tmp_path, scene, pitch, capsys):
+    data = _make_dataset(tmp_path / "data", scene, pitch, 2)
+    for p in sorted((data / "depth").glob("*.png")):  # a depth camera that does not see the colour border
+        d = np.asarray(Image.open(p)).copy()
+        d[:, :9] = 0
+        d[:6] = 0
+        d[:, -4:] = 0
+        Image.fromarray(d).save(p)
+    out, full = tmp_path / "out", tmp_path / "full"
+    assert main(["label", "--rgbd", str(data), "--out", str(full), "--quiet"]) == 0
+    assert main(["label", "--rgbd", str(data), "--out", str(out), "--crop", "auto", "--training-labels",
+                 "--quiet"]) == 0
+    assert "frames cut to x 9..155, y 6..119 (147x114 pixels)" in capsys.readouterr().out
+    coco = _load(out / "annotations.json")
+    for image in coco["images"]:
+        assert image["crop"] == [9, 6, 156, 120] and (image["width"], image["height"]) == (147, 114)
+        rgb = np.asarray(Image.open(out / image["file_name"]))  # the cut colour, lossless
+        src = np.asarray(Image.open(data / "rgb" / f"{image['frame']}.png"))
+        assert image["file_name"].endswith(".png") and np.array_equal(rgb, src[6:120, 9:156])
+        labels = np.asarray(Image.open(out / "labels" / f"{image['frame']}.png"))
+        full_labels = np.asarray(Image.open(full / "labels" / f"{image['frame']}.png"))
+        assert labels.shape == (114, 147)
+        # the same planes: the big ones' pixels agree with the uncut labelling's
+        for k in range(1, int(labels.max()) + 1):
+            if (labels == k).sum() > 500:
+                inside = full_labels[6:120, 9:156][labels == k]
+                assert np.bincount(inside).max() >= 0.97 * len(inside)
+    train = _load(out / "training_labels.json")
+    assert all(im["crop"] == [9, 6, 156, 120] and im["width"] == 147 for im in train["images"])
+    # the cut frames have no depth-less border left, so (almost) nothing is ignored for lack of depth
+    no_depth = [a for a in train["annotations"] if a.get("ignore") == "no_depth"]
+    assert sum(a["area"] for a in no_depth) < 0.01 * 147 * 114 * len(train["images"])
+    # resuming with another box would mix two framings in one folder
+    capsys.readouterr()
+    rc = main(["label", "--rgbd", str(data), "--out", str(out), "--crop", "0,0,100,100", "--resume", "--quiet"])
+    assert rc == 1 and "other parameters" in capsys.readouterr().err

@@ -20,6 +20,8 @@ EXAMPLES = """\
       fast camera motion: depth moved to the colour image's time with groundtruth.txt before labelling
   planeseg label --rgbd 7scenes/redkitchen/seq-01 --out redkitchen --format 7scenes
       depth re-projected into the colour camera (7-Scenes' depth is not registered to its colour)
+  planeseg label --rgbd 7scenes/redkitchen/seq-01 --out redkitchen_fov --format 7scenes --crop auto
+      frames cut to the depth camera's field of view: the colour border that no label can cover goes
   planeseg label --rgbd rgbd_dataset_freiburg1_rpy --out tum_fr1_rpy --resume --training-labels --holdout 0.2
       training labels (planes >= 1 %, fragments / no depth / 2 px outline bands as iscrowd ignore regions),
       the last 20 % of the frames by time held out, 1 s gap: training_labels_{train,holdout}.json
@@ -43,6 +45,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sync-depth", action="store_true",
                    help="TUM with groundtruth.txt: move each depth map to its colour image's time with the "
                         "ground-truth motion (fast motion puts depth edges pixels off the colour)")
+    p.add_argument("--crop", metavar="BOX",
+                   help="cut every frame to BOX before labelling: 'auto' = where the depth camera sees (from the "
+                        "depth of up to 40 frames; the colour border without depth goes), or x0,y0,x1,y1 in "
+                        "pixels (x1, y1 exclusive); the cut colour images are written to OUT/rgb/ (PNG)")
     p.add_argument("--seed", type=int, default=0, help="RANSAC seed (mixed with each frame name)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="override a labeller parameter (see planesegnet.labelling.NDTRansacParams), repeatable")
@@ -125,7 +131,10 @@ def run(args) -> int:
                                    border_px=args.border_ignore).validate()
     summary = label_dataset(args.rgbd, args.out, format=args.format, workers=args.workers, shard=shard,
                             resume=args.resume, params=params, progress=not args.quiet, limit=args.limit,
-                            reader_options=options)
+                            reader_options=options, crop=args.crop)
+    if summary.crop is not None:
+        x0, y0, x1, y1 = summary.crop
+        print(f"frames cut to x {x0}..{x1 - 1}, y {y0}..{y1 - 1} ({x1 - x0}x{y1 - y0} pixels)")
     for name, message in summary.failed:
         print(f"planeseg label: {name}: {message}", file=sys.stderr)
     done = summary.labelled + summary.skipped
@@ -143,6 +152,10 @@ def run(args) -> int:
         from ..labelling.training_labels import write_training_labels
 
         reader = open_rgbd(args.rgbd, args.format, **options)
+        if summary.crop is not None:
+            from ..data.crop import CroppedReader
+
+            reader = CroppedReader(reader, summary.crop)
         result = write_training_labels(args.out, reader, rules, holdout=args.holdout,
                                        holdout_gap_s=args.holdout_gap, progress=not args.quiet)
         ignored = ", ".join(f"{k} {v:g} %" for k, v in result["ignored_pct"].items())

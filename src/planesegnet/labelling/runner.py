@@ -6,7 +6,8 @@ Output folder::
     OUT/label_config.json        format, reader options, source folder and labeller parameters of the run
     OUT/frames/<stem>.json       one per labelled frame (written last, atomically: it marks the frame done)
     OUT/labels/<stem>.png        uint16 label map, k = k-th annotation of the frame
-    OUT/rgb/<stem>.jpg           only for frames whose RGB is not a file on disk at that size (.mat, .npz, ...)
+    OUT/rgb/<stem>.jpg           only for frames whose RGB is not a file on disk at that size (.mat, .npz, ...);
+                                 <stem>.png for frames cut to a box (``crop``: lossless, they are evaluation images)
     OUT/annotations.json         COCO, assembled from frames/ once every frame is done
     OUT/annotations.shard-I-of-N.json   the frames of shard I, for a sharded run
 
@@ -43,6 +44,7 @@ class LabelSummary:
     annotations: Optional[Path] = None          # annotations.json if written
     shard_annotations: Optional[Path] = None
     seconds: float = 0.0
+    crop: Optional[tuple] = None                # (x0, y0, x1, y1) every frame was cut to, if any
 
 
 def parse_shard(text: Optional[str]) -> tuple[int, int]:
@@ -83,7 +85,7 @@ def label_one(reader, index: int, out: Path, params: NDTRansacParams) -> dict:
     if frame.rgb_path is not None:
         file_name = os.path.relpath(os.path.abspath(frame.rgb_path), os.path.abspath(out))
     elif frame.rgb is not None:  # not a file at this size (.mat, .npz, resized ScanNet colour): write it
-        file_name = f"rgb/{frame.name}.jpg"
+        file_name = f"rgb/{frame.name}{getattr(reader, 'rgb_extension', '.jpg')}"
         write_image_atomic(out / file_name, frame.rgb, quality=95)
     else:
         file_name = ""
@@ -93,6 +95,8 @@ def label_one(reader, index: int, out: Path, params: NDTRansacParams) -> dict:
               "ms": round((time.perf_counter() - t0) * 1e3, 1), "annotations": annotations}
     if frame.pose is not None:
         record["pose"] = np.asarray(frame.pose, float).round(6).tolist()
+    if getattr(reader, "box", None) is not None:
+        record["crop"] = list(reader.box)  # where this frame lies in the source frame
     # the frame JSON is written last: its presence means labels/ (and rgb/) are complete
     write_json_atomic(out / "frames" / f"{frame.name}.json", record)
     return record
@@ -137,8 +141,9 @@ def write_coco(path: Path, out: Path, names: list, indices: list, info: dict) ->
             rec = json.loads((out / "frames" / f"{name}.json").read_text())
             image = {"id": int(idx) + 1, "file_name": rec["file_name"], "width": rec["width"],
                      "height": rec["height"], "frame": name}
-            if "pose" in rec:
-                image["pose"] = rec["pose"]
+            for key in ("pose", "crop"):
+                if key in rec:
+                    image[key] = rec[key]
             f.write((", " if n_written else "") + json.dumps(image))
             records_seen += 1
         f.write('], "annotations": [')
@@ -165,7 +170,8 @@ def _check_config(out: Path, config: dict, resume: bool) -> None:
         except json.JSONDecodeError:
             old = None
         if old is not None and (old.get("params") != config["params"] or old.get("format") != config["format"]
-                                or old.get("reader_options", {}) != config["reader_options"]):
+                                or old.get("reader_options", {}) != config["reader_options"]
+                                or old.get("crop") != config["crop"]):
             raise InputError(f"{path}: this folder was labelled with other parameters or format; "
                              "use a new --out, or run without --resume to relabel")
     write_json_atomic(path, config, indent=1)
@@ -173,8 +179,11 @@ def _check_config(out: Path, config: dict, resume: bool) -> None:
 
 def label_dataset(rgbd, out, *, format: Optional[str] = None, workers: int = 1, shard: tuple = (0, 1),
                   resume: bool = False, params: Optional[NDTRansacParams] = None, progress: bool = True,
-                  limit: Optional[int] = None, reader_options: Optional[dict] = None) -> LabelSummary:
-    """Label every frame of an RGB-D dataset (see the module docstring for the output)."""
+                  limit: Optional[int] = None, reader_options: Optional[dict] = None, crop=None) -> LabelSummary:
+    """Label every frame of an RGB-D dataset (see the module docstring for the output). ``crop``: None, "auto"
+    (the depth camera's field of view, ``data.crop.depth_field_of_view``) or a box (x0, y0, x1, y1): every frame
+    is cut to it before labelling (``data.crop``)."""
+    from ..data.crop import CroppedReader, depth_field_of_view, parse_box
     from ..data.rgbd import detect_format, open_rgbd
 
     t0 = time.perf_counter()
@@ -182,6 +191,11 @@ def label_dataset(rgbd, out, *, format: Optional[str] = None, workers: int = 1, 
     out = Path(out)
     fmt = detect_format(rgbd) if format in (None, "auto") else format
     reader = open_rgbd(rgbd, fmt, **(reader_options or {}))
+    box = parse_box(crop)
+    if box == "auto":
+        box = depth_field_of_view(reader)
+    if box is not None:
+        reader = CroppedReader(reader, box)
     names = list(reader.names)
     if len(set(names)) != len(names):
         raise InputError(f"{rgbd}: frame names are not unique")
@@ -194,9 +208,10 @@ def label_dataset(rgbd, out, *, format: Optional[str] = None, workers: int = 1, 
                          "truth?); choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     config = {"version": FORMAT_VERSION, "format": fmt, "rgbd": str(Path(rgbd).resolve()),
-              "params": json.loads(json.dumps(asdict(params))), "reader_options": dict(reader_options or {})}
+              "params": json.loads(json.dumps(asdict(params))), "reader_options": dict(reader_options or {}),
+              "crop": list(box) if box is not None else None}
     _check_config(out, config, resume)
-    summary = LabelSummary(total=len(names), selected=len(selected))
+    summary = LabelSummary(total=len(names), selected=len(selected), crop=box)
     todo = []
     for i in selected:
         if resume and frame_done(out, names[i]):

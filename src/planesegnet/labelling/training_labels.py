@@ -199,6 +199,8 @@ def write_training_labels(out, reader, rules: TrainingLabelRules, *, holdout: Op
             image["timestamp"] = float(times[i])
         if frame.pose is not None:
             image["pose"] = np.asarray(frame.pose, float).round(6).tolist()
+        if "crop" in rec:
+            image["crop"] = rec["crop"]
         images[i] = image
         anns = []
         for k, mask in result.planes:
