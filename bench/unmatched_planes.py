@@ -28,8 +28,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 
-def reasons(gt: np.ndarray, ignore: np.ndarray, pred: np.ndarray) -> list[str]:
-    """gt (G, H, W) bool planes, ignore (H, W) bool, pred (P, H, W) bool detections -> a reason per plane."""
+def reasons(gt: np.ndarray, ignore: np.ndarray, pred: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """gt (G, H, W) bool planes, ignore (H, W) bool, pred (P, H, W) bool detections -> (a reason per plane,
+    the (G, P) mask IoU of planes and detections)."""
     g32, p32 = gt.reshape(len(gt), -1).astype(np.float32), pred.reshape(len(pred), -1).astype(np.float32)
     inter = g32 @ p32.T
     gs, ps = g32.sum(1), p32.sum(1)
@@ -57,7 +58,7 @@ def reasons(gt: np.ndarray, ignore: np.ndarray, pred: np.ndarray) -> list[str]:
             out.append("missed")
         else:
             out.append("poor shape")
-    return out
+    return out, iou
 
 
 def main(argv=None) -> int:
@@ -94,14 +95,13 @@ def main(argv=None) -> int:
                 ignore |= decode(a["segmentation"]).astype(bool)
         planes = model.predict(rgb, score_threshold=args.score)
         pred = planes.masks.numpy().astype(bool) if len(planes) else np.zeros((0, *rgb.shape[:2]), bool)
-        for g, why in enumerate(reasons(gt, ignore, pred)):
+        why_planes, iou = reasons(gt, ignore, pred)
+        for g, why in enumerate(why_planes):
             count[why] += 1
             area[why] += float(gt[g].mean())
         labelled = gt.any(0)
         for j in range(len(pred)):
-            inter = (gt & pred[j]).sum((1, 2))
-            union = (gt | pred[j]).sum((1, 2))
-            if len(gt) and (inter / np.maximum(union, 1)).max() >= 0.5:
+            if len(gt) and iou[:, j].max() >= 0.5:
                 continue
             n = max(int(pred[j].sum()), 1)
             on_ignore = (pred[j] & ignore & ~labelled).sum() / n
