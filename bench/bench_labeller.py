@@ -39,6 +39,9 @@ def _parse():
                    help="ground-truth planes smaller than this fraction of the image are unlabelled (0.002)")
     p.add_argument("--planes-per-frame", default=None, metavar="LO-HI",
                    help="only synthetic seeds whose ground truth has LO..HI planes (e.g. 8-12)")
+    p.add_argument("--merge-coplanar", action="store_true",
+                   help="synthetic ground truth with coplanar faces touching in the image as one plane "
+                        "(planeseg synth --merge-coplanar) instead of one per face")
     p.add_argument("--threads", type=int, default=1, help="BLAS/OpenMP threads (default 1)")
     p.add_argument("--scannet", default=None, help="folder of PlaneNet .npz samples "
                    "(default ../shared/data/real/scannet_planenet_gt_ml3d)")
@@ -146,15 +149,16 @@ def open3d_iterative(rgb, depth, k, name, *, distance_m=0.02, min_points=500, ma
 
 
 # ---------------------------------------------------------------------------------------------- data
-def synth_frames(count, seed, width, height, min_fraction, planes_per_frame=None):
+def synth_frames(count, seed, width, height, min_fraction, planes_per_frame=None, merge_coplanar=False):
     """``count`` frames from seed ``seed`` on; with planes_per_frame = (lo, hi) only those whose ground truth has
-    lo..hi planes (at most 50·count seeds are tried)."""
+    lo..hi planes (at most 50·count seeds are tried); merge_coplanar: ground truth with coplanar touching faces
+    as one plane (render_scene's merge_coplanar)."""
     from planesegnet.synth import render_scene
 
     min_px = int(np.ceil(min_fraction * width * height))
     found, s = 0, seed
     while found < count and s < seed + (50 * count if planes_per_frame else count):
-        f = render_scene(s, width, height, min_instance_pixels=min_px)
+        f = render_scene(s, width, height, min_instance_pixels=min_px, merge_coplanar=merge_coplanar)
         s += 1
         if planes_per_frame and not planes_per_frame[0] <= int(f.labels.max()) <= planes_per_frame[1]:
             continue
@@ -218,11 +222,13 @@ def main():
         if not hasattr(synth, "render_scene"):
             raise ImportError("planesegnet.synth has no render_scene yet")
         # render once, reuse for every method (rendering is not timed)
-        frames = list(synth_frames(ARGS.frames, ARGS.seed, w, h, ARGS.min_plane_fraction, ppf))
+        frames = list(synth_frames(ARGS.frames, ARGS.seed, w, h, ARGS.min_plane_fraction, ppf,
+                                   merge_coplanar=ARGS.merge_coplanar))
         seeds = ",".join(f[0].split("_")[1] for f in frames)
-        what = f"{ppf[0]}-{ppf[1]} planes/frame, " if ppf else ""
+        what = (f"{ppf[0]}-{ppf[1]} planes/frame, " if ppf else "") + \
+            ("coplanar faces merged, " if ARGS.merge_coplanar else "")
         datasets.append((f"synthetic {w}x{h} ({what}seeds {seeds})" if ppf else
-                         f"synthetic {w}x{h} (seeds {ARGS.seed}..{ARGS.seed + ARGS.frames - 1})", frames))
+                         f"synthetic {w}x{h} ({what}seeds {ARGS.seed}..{ARGS.seed + ARGS.frames - 1})", frames))
     except ImportError as e:
         print(f"note: synthetic frames skipped ({e})", file=sys.stderr)
     scannet = Path(ARGS.scannet) if ARGS.scannet else REPO.parent / "shared" / "data" / "real" / \

@@ -10,6 +10,8 @@ Sets (labels from `planeseg label --training-labels`, docs/TRAINING.md "Real dat
   7scenes   7-Scenes redkitchen, every 4th frame of our 500 (= every 8th of the recording), never trained on
   scannet   the ScanNet frames of ../shared with PlaneNet's plane ground truth (not our labeller's)
   synth     the 300 synthetic validation scenes (planes >= 1 % only)
+  synth_merged  the same scenes with coplanar faces that touch as one plane (`planeseg synth --merge-coplanar`,
+            /work/data/synth_val_merged and val_merged_1pct.json: docs/TRAINING.md); not in the default --sets
 Each set is scored by `planeseg eval --json` in a subprocess (the same code a user runs); ignore regions of the
 training labels (iscrowd) are COCO crowd regions there: detections on them count neither way. Where a set has
 ignore regions it is scored a second time with `--void-pixels` (their pixels left out of every mask, Cityscapes'
@@ -84,6 +86,9 @@ def sets(names: list[str], scratch: Path, seven_every: int = 4, *, tum: Path | N
                 ("ScanNet (PlaneNet GT)", "all", _scannet(folder, 0.0), folder)]
     if "synth" in names:
         out += [("synthetic validation", ">= 1 %", DATA / "val_1pct.json", DATA / "synth_val")]
+    if "synth_merged" in names:
+        out += [("synthetic validation, coplanar faces merged", ">= 1 %", DATA / "val_merged_1pct.json",
+                 DATA / "synth_val_merged")]
     return out
 
 

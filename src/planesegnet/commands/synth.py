@@ -20,6 +20,8 @@ EXAMPLES = """\
       label the synthetic depth with NDT-RANSAC and compare with synth-val/annotations.json
   planeseg synth synth-photo --count 3000 --seed 5000 --photo-textures tum_train_rgb --min-plane-area 0.01
       a fraction of walls, floors, cabinet fronts and table tops textured with crops of real photos
+  planeseg synth synth-merged --count 1200 --seed 1000 --merge-coplanar
+      a row of cabinet doors touching in the image is one plane, as the depth labeller labels real frames
   planeseg synth seq --sequence 60 --seed 0 --size 320x240
       one scene along a smooth camera path, TUM layout (rgb.txt, depth.txt, groundtruth.txt) with global plane
       ids in labels/ and world planes in planes.json, for `planeseg slam seq --out seq-slam`
@@ -47,6 +49,9 @@ def add_arguments(parser) -> None:
                              "licence allows what you do with the frames")
     parser.add_argument("--photo-fraction", default="0.5", metavar="F",
                         help="with --photo-textures: chance that a surface material gets a photo (default 0.5)")
+    parser.add_argument("--merge-coplanar", action="store_true",
+                        help="coplanar faces that touch in the image (a row of cabinet doors, drawer fronts) are one "
+                             "instance, as `planeseg label` labels real frames (default: one instance per face)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -63,6 +68,8 @@ def run(args) -> int:
                                  requirement="must be in [0, 1]")
     from pathlib import Path
 
+    if args.merge_coplanar and args.sequence is not None:
+        raise InputError("--merge-coplanar: not available with --sequence")
     photos = None
     if args.photo_textures is not None:
         if args.sequence is not None:
@@ -91,7 +98,8 @@ def run(args) -> int:
     start = time.perf_counter()
     generate_dataset(out, count=count, seed=seed, width=width, height=height, workers=workers,
                      progress=not args.quiet, focal_px=focal, min_plane_area=min_area,
-                     photo_textures=None if photos is None else photos.folder, photo_fraction=photo_fraction)
+                     photo_textures=None if photos is None else photos.folder, photo_fraction=photo_fraction,
+                     merge_coplanar=args.merge_coplanar)
     seconds = time.perf_counter() - start
     textured = "" if photos is None else f", photo textures from {len(photos)} photos in {photos.folder}"
     print(f"wrote {count} frames {width}x{height} to {out}/ (annotations.json, rgb/, depth/, depth_clean/, labels/) "

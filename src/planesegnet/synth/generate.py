@@ -77,11 +77,11 @@ def frame_annotations(frame: SynthFrame) -> list[dict]:
 
 def _write_frame(task) -> tuple[dict, list[dict]]:
     """Render one frame and write its images; returns (image entry, annotations). Runs in worker processes."""
-    index, seed, out_dir, width, height, focal_px, stem, min_px, photo_dir, photo_fraction = task
+    index, seed, out_dir, width, height, focal_px, stem, min_px, photo_dir, photo_fraction, merge = task
     out_dir = Path(out_dir)
     photos = None if photo_dir is None else photo_bank(photo_dir)
     frame = render_scene(seed, width, height, focal_px=focal_px, min_instance_pixels=min_px, photo_textures=photos,
-                         photo_fraction=photo_fraction)
+                         photo_fraction=photo_fraction, merge_coplanar=merge)
     write_image_atomic(out_dir / "rgb" / f"{stem}.png", frame.rgb, compress_level=_PNG_LEVEL)
     write_image_atomic(out_dir / "depth" / f"{stem}.png", _depth_png(frame.depth), compress_level=_PNG_LEVEL)
     write_image_atomic(out_dir / "depth_clean" / f"{stem}.png", _depth_png(frame.depth_clean),
@@ -129,7 +129,7 @@ def _single_threaded_children():
 def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int, workers: int = 1,
                      progress: bool = True, focal_px: float | None = None,
                      min_plane_area: float | None = None, photo_textures=None,
-                     photo_fraction: float = 0.5) -> Path:
+                     photo_fraction: float = 0.5, merge_coplanar: bool = False) -> Path:
     """Render ``count`` frames into ``out_dir`` (layout in the module docstring) and return its path.
 
     Frames are written as they finish (each file atomically); ``annotations.json`` is written last, so
@@ -141,6 +141,8 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
     ``photo_textures``: a folder of photos; each material of the walls, floors, cabinet fronts and table tops
     gets a crop of one with probability ``photo_fraction`` (``planesegnet.synth.photo``). Ground truth and
     depth are those of the same seed without photos; each image entry lists its ``photos`` (file names).
+    ``merge_coplanar``: coplanar faces that touch in the image are one instance (``planesegnet.synth.coplanar``),
+    as ``planeseg label`` labels real frames; recorded in ``info["merge_coplanar"]``.
     """
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
@@ -163,7 +165,7 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         photos = photo_bank(photo_dir)  # a missing or empty folder fails here, before anything is written
     digits = max(6, len(str(count - 1)))
     tasks = [(i, frame_seed(seed, i), str(out_dir), width, height, focal, f"{i:0{digits}d}", min_px,
-              photo_dir, photo_fraction) for i in range(count)]
+              photo_dir, photo_fraction, bool(merge_coplanar)) for i in range(count)]
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "intrinsics.json", {"fx": focal, "fy": focal, "cx": width / 2.0, "cy": height / 2.0,
                                                     "width": width, "height": height, "depth_scale": DEPTH_SCALE},
@@ -210,6 +212,11 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         "annotations": coco_annotations,
         "categories": [{"id": 1, "name": "plane", "supercategory": "plane"}],
     }
+    if merge_coplanar:
+        from .coplanar import DEFAULT_ANGLE_DEG, DEFAULT_OFFSET_M, default_gap_px
+
+        coco["info"]["merge_coplanar"] = {"angle_deg": DEFAULT_ANGLE_DEG, "offset_m": DEFAULT_OFFSET_M,
+                                          "gap_px": default_gap_px(width)}
     if photo_dir is not None:
         coco["info"]["photo_textures"] = {"folder": photo_dir, "photos": len(photos), "fraction": photo_fraction,
                                           "surfaces": "walls, floors, cabinet/drawer/counter fronts, table/desk "

@@ -680,7 +680,7 @@ def _preview_score(scene: Scene, cam: Camera) -> tuple[bool, float]:
 
 def render_scene(seed: int, width: int, height: int, *, focal_px: float | None = None,
                  min_instance_pixels: int | None = None, timings: dict | None = None,
-                 photo_textures=None, photo_fraction: float = 0.5) -> SynthFrame:
+                 photo_textures=None, photo_fraction: float = 0.5, merge_coplanar: bool = False) -> SynthFrame:
     """Render synthetic indoor frame number ``seed`` at ``width`` × ``height`` pixels.
 
     The frame is a pure function of (seed, width, height, focal_px): the scene layout, textures, light,
@@ -693,6 +693,9 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
     walls, floors, cabinet fronts and table tops gets a crop of one of its photos with probability
     ``photo_fraction`` (``photo.apply_photo_textures``), drawn from a generator of its own: the frame's depth,
     labels and planes are those without photos, only ``rgb`` changes.
+
+    ``merge_coplanar``: coplanar surfaces that touch in the image (a row of cabinet doors, drawer fronts) are one
+    instance, as the depth labeller sees them (``planesegnet.synth.coplanar``); the image and depth are unchanged.
     """
     import time
 
@@ -745,12 +748,22 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
     surf = np.where(hit, raster.element_surface[np.maximum(raster.element, 0)] if len(raster.element_surface)
                     else -1, -1)
     counts = np.bincount(surf[surf >= 0].ravel(), minlength=len(scene.surfaces))
+    rep = np.arange(len(scene.surfaces))  # the surface whose plane and name an instance gets
+    if merge_coplanar:
+        from .coplanar import default_gap_px, merge_coplanar_surfaces
+
+        group = merge_coplanar_surfaces(surf, geom.planes, gap_px=default_gap_px(width))
+        surf = np.where(surf >= 0, group[np.maximum(surf, 0)], surf)
+        for g in np.unique(group[group != np.arange(len(group))]):
+            members = np.flatnonzero(group == g)
+            rep[g] = members[np.argmax(counts[members])]
+        counts = np.bincount(surf[surf >= 0].ravel(), minlength=len(scene.surfaces))
     keep = np.flatnonzero(counts >= max(min_px, 1))
     keep = keep[np.argsort(-counts[keep], kind="stable")]
     lut = np.zeros(len(scene.surfaces) + 1, np.uint16)
     lut[keep] = np.arange(1, len(keep) + 1, dtype=np.uint16)
     labels = lut[np.where(surf >= 0, surf, len(scene.surfaces))]
-    planes = geom.planes[keep].astype(np.float32).reshape(-1, 4)
+    planes = geom.planes[rep[keep]].astype(np.float32).reshape(-1, 4)
     pose = np.eye(4)
     pose[:3, :3], pose[:3, 3] = cam.rotation, cam.position
     t5 = time.perf_counter()
@@ -760,5 +773,5 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
             timings[k] = timings.get(k, 0.0) + v
     return SynthFrame(rgb=rgb, depth=depth, depth_clean=depth_clean, labels=labels, planes=planes,
                       intrinsics=cam.intrinsics, seed=int(seed), normals=shading.normals,
-                      part_names=[scene.surfaces[i].name for i in keep], camera_pose=pose,
+                      part_names=[scene.surfaces[i].name for i in rep[keep]], camera_pose=pose,
                       room_kind=scene.info.get("room", ""), photos=photos)
