@@ -61,23 +61,24 @@ def merge_coplanar_surfaces(surf: np.ndarray, planes: np.ndarray, *, gap_px: int
     """(S,) int: a group id per surface, the smallest surface id of its group (surfaces merged as the module
     docstring says). ``surf`` (H, W) int: surface id per pixel, < 0 for none; ``planes`` (S, 4) camera-frame
     [n, d] of each surface, oriented so d >= 0 (``render.camera_geometry``)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     S = len(planes)
-    parent = np.arange(S)
-
-    def find(i: int) -> int:
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
     pairs = touching_pairs(surf, gap_px)
-    if len(pairs):
-        n = planes[:, :3] / np.maximum(np.linalg.norm(planes[:, :3], axis=1, keepdims=True), 1e-12)
-        a, b = pairs[:, 0], pairs[:, 1]
-        same = ((n[a] * n[b]).sum(1) >= math.cos(math.radians(angle_deg))) & \
-               (np.abs(planes[a, 3] - planes[b, 3]) <= offset_m)
-        for i, j in pairs[same]:
-            ri, rj = find(int(i)), find(int(j))
-            if ri != rj:
-                parent[max(ri, rj)] = min(ri, rj)
-    return np.array([find(i) for i in range(S)], dtype=np.int64)
+    n = planes[:, :3] / np.maximum(np.linalg.norm(planes[:, :3], axis=1, keepdims=True), 1e-12)
+    a, b = pairs[:, 0], pairs[:, 1]
+    same = ((n[a] * n[b]).sum(1) >= math.cos(math.radians(angle_deg))) & \
+           (np.abs(planes[a, 3] - planes[b, 3]) <= offset_m)
+    edges = pairs[same]
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(S, S))
+    _, component = connected_components(graph, directed=False)
+    smallest = np.full(component.max() + 1 if S else 0, S, dtype=np.int64)
+    np.minimum.at(smallest, component, np.arange(S))
+    return smallest[component]
+
+
+def merge_settings(width: int) -> dict:
+    """The tolerances ``planeseg synth --merge-coplanar`` merges with at this image width (recorded in its
+    ``annotations.json``): keyword arguments of :func:`merge_coplanar_surfaces`."""
+    return {"angle_deg": DEFAULT_ANGLE_DEG, "offset_m": DEFAULT_OFFSET_M, "gap_px": default_gap_px(width)}

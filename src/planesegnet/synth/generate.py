@@ -213,10 +213,9 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         "categories": [{"id": 1, "name": "plane", "supercategory": "plane"}],
     }
     if merge_coplanar:
-        from .coplanar import DEFAULT_ANGLE_DEG, DEFAULT_OFFSET_M, default_gap_px
+        from .coplanar import merge_settings
 
-        coco["info"]["merge_coplanar"] = {"angle_deg": DEFAULT_ANGLE_DEG, "offset_m": DEFAULT_OFFSET_M,
-                                          "gap_px": default_gap_px(width)}
+        coco["info"]["merge_coplanar"] = merge_settings(width)
     if photo_dir is not None:
         coco["info"]["photo_textures"] = {"folder": photo_dir, "photos": len(photos), "fraction": photo_fraction,
                                           "surfaces": "walls, floors, cabinet/drawer/counter fronts, table/desk "

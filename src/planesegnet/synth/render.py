@@ -750,14 +750,14 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
     counts = np.bincount(surf[surf >= 0].ravel(), minlength=len(scene.surfaces))
     rep = np.arange(len(scene.surfaces))  # the surface whose plane and name an instance gets
     if merge_coplanar:
-        from .coplanar import default_gap_px, merge_coplanar_surfaces
+        from .coplanar import merge_coplanar_surfaces, merge_settings
 
-        group = merge_coplanar_surfaces(surf, geom.planes, gap_px=default_gap_px(width))
+        group = merge_coplanar_surfaces(surf, geom.planes, **merge_settings(width))
         surf = np.where(surf >= 0, group[np.maximum(surf, 0)], surf)
         for g in np.unique(group[group != np.arange(len(group))]):
             members = np.flatnonzero(group == g)
             rep[g] = members[np.argmax(counts[members])]
-        counts = np.bincount(surf[surf >= 0].ravel(), minlength=len(scene.surfaces))
+        counts = np.bincount(group, weights=counts, minlength=len(scene.surfaces)).astype(np.int64)
     keep = np.flatnonzero(counts >= max(min_px, 1))
     keep = keep[np.argsort(-counts[keep], kind="stable")]
     lut = np.zeros(len(scene.surfaces) + 1, np.uint16)
