@@ -1,0 +1,42 @@
+"""Camera poses in a room: hand-held or robot height, in free space, looking at furniture or a wall."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..scene import look_rotation
+from .room import Room
+
+
+def sample_camera_pose(rng: np.random.Generator, room: Room, targets: list) -> tuple[np.ndarray, np.ndarray]:
+    """A hand-held (1.1–1.8 m) or robot (0.5–1.1 m) camera standing in free space, looking at furniture or a
+    wall with a pitch of -35°..+17° and a roll of a few degrees (sometimes up to ±26°).
+    Returns (position (3,), world-from-camera rotation (3, 3))."""
+    free = room.occupancy.free_points(0.35)
+    if len(free) == 0:
+        free = room.occupancy.free_points(0.1)
+    if len(free) == 0:
+        free = room.outline.mean(0, keepdims=True)
+    xy = free[int(rng.integers(len(free)))] + rng.uniform(-0.02, 0.02, 2)
+    height = rng.uniform(1.1, 1.8) if rng.random() < 0.6 else rng.uniform(0.5, 1.1)
+    height = min(height, room.ceiling_at(*xy) - 0.25)
+    pos = np.array([xy[0], xy[1], height])
+    target = None
+    for _ in range(6):
+        if targets and rng.random() < 0.7:
+            cand = np.asarray(targets[int(rng.integers(len(targets)))], np.float64)
+        else:
+            wall = room.walls[int(rng.integers(len(room.walls)))]
+            cand = wall.point(rng.uniform(0, wall.length), rng.uniform(0.2, min(2.0, wall.height)))
+        if np.linalg.norm(cand[:2] - pos[:2]) > 0.8:
+            target = cand
+            break
+    if target is None:
+        ang = rng.uniform(-np.pi, np.pi)
+        target = pos + np.array([np.cos(ang), np.sin(ang), -0.3])
+    delta = target - pos
+    yaw = np.arctan2(delta[1], delta[0]) + rng.normal(0.0, 0.15)
+    pitch = np.arctan2(delta[2], np.linalg.norm(delta[:2])) + rng.normal(0.0, 0.08)
+    pitch = float(np.clip(pitch, -0.6, 0.3))
+    roll = rng.normal(0.0, 0.05) if rng.random() < 0.85 else rng.uniform(-0.45, 0.45)
+    forward = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
+    return pos, look_rotation(forward, roll)
