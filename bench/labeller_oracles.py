@@ -22,7 +22,7 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt, find_objects
 
 from planesegnet.labelling.colour import colour_edges
-from planesegnet.labelling.ndt_ransac import _min_area as min_instance_area
+from planesegnet.labelling.pixels import min_instance_area
 from planesegnet.labelling.seams import _pieces
 
 

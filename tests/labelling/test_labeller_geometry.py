@@ -126,18 +126,18 @@ def test_group_by_label_is_a_stable_sort(zero_share):
 
 
 def test_dilate_grid_of_a_stack_is_each_grid_dilated():
-    from planesegnet.labelling.ndt_ransac import _dilate_grid
+    from planesegnet.labelling.cells import dilate_grid
 
     rng = np.random.default_rng(8)
     grids = rng.random((4, 6, 9)) < 0.1
     grids[0] = False
     grids[1, 0, 0] = grids[1, 5, 8] = True  # corners: the border is not wrapped around
-    stacked = _dilate_grid(grids)
+    stacked = dilate_grid(grids)
     for g, d in zip(grids, stacked):
         p = np.pad(g, 1)
         expect = np.zeros_like(g)
         for dy in range(3):
             for dx in range(3):
                 expect |= p[dy:dy + 6, dx:dx + 9]
-        assert np.array_equal(_dilate_grid(g), expect) and np.array_equal(d, expect)
+        assert np.array_equal(dilate_grid(g), expect) and np.array_equal(d, expect)
     assert not stacked[0].any() and stacked[1, 1, 1] and stacked[1, 4, 7]

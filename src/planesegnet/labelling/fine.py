@@ -149,7 +149,7 @@ def fit_patches(depth: np.ndarray, intrinsics, comp: np.ndarray, ncomp: int, par
     not seen edge-on) tuples of (linear pixel indices (n,), plane (4,), centroid (3,), median depth m, a sample
     of about 200 points (m, 3) and their σ (m,)); and the pixel indices of the smoothly curved ones.
     """
-    from .ndt_ransac import _curvature
+    from .ransac import curvature_test
 
     h, w = depth.shape
     rx, ry = pixel_rays(h, w, intrinsics)
@@ -179,7 +179,7 @@ def fit_patches(depth: np.ndarray, intrinsics, comp: np.ndarray, ncomp: int, par
         centroid = pts.mean(0)
         cs = max(1, len(pts) // 400)
         # a sphere or a cylinder is one smooth patch that bends away from any plane
-        curved, _ = _curvature(pts[::cs], plane, wts[::cs] / np.square(sig[::cs]), params)
+        curved, _ = curvature_test(pts[::cs], plane, wts[::cs] / np.square(sig[::cs]), params)
         if curved:
             # a curved surface, or two planes joined through a weak boundary? One plane holds a large share of
             # the latter's points, but only a thin strip of a sphere's or cylinder's

@@ -204,7 +204,7 @@ def split_at_grooves(labels: np.ndarray, planes: list, rms: list, depth: np.ndar
     """
     from scipy.ndimage import find_objects
 
-    from .ndt_ransac import _min_area
+    from .pixels import min_instance_area
 
     h, w = labels.shape
     K = len(planes)
@@ -212,7 +212,7 @@ def split_at_grooves(labels: np.ndarray, planes: list, rms: list, depth: np.ndar
         return labels, list(planes), list(rms)
     rx, ry = pixel_rays(h, w, intrinsics)
     valid = depth > 0
-    min_area = _min_area(h, w, params)
+    min_area = min_instance_area(h, w, params)
     boxes = find_objects(labels, max_label=K)
     labels, planes, rms = labels.copy(), list(planes), list(rms)
     for lab in range(1, K + 1):
