@@ -8,7 +8,7 @@ from .. import textures as tx
 from ..scene import UP, Light, Scene, SceneBuilder, rotation_z
 from .furniture import Place, Support, furniture_catalogue, furniture_chair
 from .objects import add_wall_decor, place_small_objects, small_object, surface_uv
-from .room import Room
+from .room import Room, one_of
 from .shell import build_room
 
 
@@ -91,7 +91,7 @@ def build_scene(rng: np.random.Generator) -> tuple[Scene, Room, list]:
                 walls = [wl for wl in room.walls if wl.usable and wl.max_item_height > h and wl.length > w + 0.1]
                 if not walls:
                     break
-                wall = walls[int(rng.integers(len(walls)))]
+                wall = one_of(rng, walls)
                 s = rng.uniform(w / 2 + 0.02, wall.length - w / 2 - 0.02)
                 yaw = wall.facing_yaw()
                 c = wall.point(s)[:2] + wall.normal * (d / 2 + 0.01)
@@ -101,7 +101,7 @@ def build_scene(rng: np.random.Generator) -> tuple[Scene, Room, list]:
                 pts = room.occupancy.free_points(max(half) + 0.05)
                 if len(pts) == 0:
                     break
-                c = pts[int(rng.integers(len(pts)))] + rng.uniform(-0.02, 0.02, 2)
+                c = one_of(rng, pts) + rng.uniform(-0.02, 0.02, 2)
                 yaw = rng.uniform(-np.pi, np.pi) if rng.random() < 0.5 else np.round(rng.uniform(-2, 2)) * np.pi / 2
             corners = np.array([[sx * half[0], sy * half[1]] for sx in (-1, 1) for sy in (-1, 1)])
             corners = corners @ rotation_z(yaw)[:2, :2].T + c
@@ -140,7 +140,7 @@ def build_scene(rng: np.random.Generator) -> tuple[Scene, Room, list]:
         pts = room.occupancy.free_points(0.15)
         if len(pts) == 0:
             break
-        c = pts[int(rng.integers(len(pts)))]
+        c = one_of(rng, pts)
         room.occupancy.block(c, (0.12, 0.12), 0.0)
         b.new_group()
         small_object(b, rng, np.array([c[0], c[1], 0.0]), rng.uniform(-np.pi, np.pi), 0.3, 0.5, mats)
@@ -150,7 +150,7 @@ def build_scene(rng: np.random.Generator) -> tuple[Scene, Room, list]:
     if rng.random() < 0.35:
         pts = room.occupancy.free_points(0.3)
         if len(pts):
-            c = pts[int(rng.integers(len(pts)))]
+            c = one_of(rng, pts)
             su, sv = surface_uv(room.floor_surface, [c[0], c[1], 0.0])
             rw, rd = rng.uniform(0.6, 2.0), rng.uniform(0.5, 1.5)
             rug = tx.random_floor_material(rng) if rng.random() < 0.5 else tx.Tiles(
@@ -186,7 +186,7 @@ def _sample_light(rng, room: Room) -> Light:
     free = room.occupancy.free_points(0.3)
     if len(free) == 0:
         free = room.occupancy.free_points(0.0)
-    xy = free[int(rng.integers(len(free)))]
+    xy = one_of(rng, free)
     top = room.ceiling_at(*xy)
     z = top - rng.uniform(0.2, 0.7)
     return Light(

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scene import look_rotation
-from .room import Room
+from .room import Room, one_of
 
 
 def sample_camera_pose(rng: np.random.Generator, room: Room, targets: list) -> tuple[np.ndarray, np.ndarray]:
@@ -16,16 +16,16 @@ def sample_camera_pose(rng: np.random.Generator, room: Room, targets: list) -> t
         free = room.occupancy.free_points(0.1)
     if len(free) == 0:
         free = room.outline.mean(0, keepdims=True)
-    xy = free[int(rng.integers(len(free)))] + rng.uniform(-0.02, 0.02, 2)
+    xy = one_of(rng, free) + rng.uniform(-0.02, 0.02, 2)
     height = rng.uniform(1.1, 1.8) if rng.random() < 0.6 else rng.uniform(0.5, 1.1)
     height = min(height, room.ceiling_at(*xy) - 0.25)
     pos = np.array([xy[0], xy[1], height])
     target = None
     for _ in range(6):
         if targets and rng.random() < 0.7:
-            cand = np.asarray(targets[int(rng.integers(len(targets)))], np.float64)
+            cand = np.asarray(one_of(rng, targets), np.float64)
         else:
-            wall = room.walls[int(rng.integers(len(room.walls)))]
+            wall = one_of(rng, room.walls)
             cand = wall.point(rng.uniform(0, wall.length), rng.uniform(0.2, min(2.0, wall.height)))
         if np.linalg.norm(cand[:2] - pos[:2]) > 0.8:
             target = cand

@@ -9,7 +9,7 @@ import numpy as np
 
 from .. import textures as tx
 from ..scene import UP, SceneBuilder, rotation_axis, rotation_z
-from .room import Room
+from .room import Room, one_of
 
 
 class Place:
@@ -53,8 +53,8 @@ def _handle(b, rng, place: Place, local, mats, vertical=False):
 
 def furniture_cabinet(b, rng, place: Place, dims, mats, tall=False):
     w, d, h = dims
-    body = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
-    front = body if rng.random() < 0.5 else mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    body = one_of(rng, mats["furniture"])
+    front = body if rng.random() < 0.5 else one_of(rng, mats["furniture"])
     plinth = rng.uniform(0.05, 0.12) if rng.random() < 0.6 else 0.0
     if plinth:
         place.box(b, (0, 0.03, plinth / 2), (w - 0.04, d - 0.06, plinth), body, skip=("bottom", "top", "back"),
@@ -95,12 +95,12 @@ def furniture_cabinet(b, rng, place: Place, dims, mats, tall=False):
 
 def furniture_bookshelf(b, rng, place: Place, dims, mats):
     w, d, h = dims
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    mat = one_of(rng, mats["furniture"])
     t = rng.uniform(0.015, 0.03)
     for side in (-1, 1):
         place.box(b, (side * (w / 2 - t / 2), 0, h / 2), (t, d, h), mat, skip=("bottom", "back"), name="shelf side")
     place.box(b, (0, 0, h - t / 2), (w - 2 * t, d, t), mat, skip=("back", "left", "right"), name="shelf top")
-    back_mat = mat if rng.random() < 0.6 else mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    back_mat = mat if rng.random() < 0.6 else one_of(rng, mats["furniture"])
     b.polygon(np.array([place.p(p) for p in [(-w / 2 + t, d / 2 - 0.01, 0), (w / 2 - t, d / 2 - 0.01, 0),
                                               (w / 2 - t, d / 2 - 0.01, h - t), (-w / 2 + t, d / 2 - 0.01, h - t)]]),
               back_mat, outward=place.R @ [0, -1, 0], name="shelf back")
@@ -125,12 +125,12 @@ def furniture_bookshelf(b, rng, place: Place, dims, mats):
                           skip=("bottom", "back"), name="books")
             x += run + rng.uniform(0.02, 0.3)
         supports.append(Support(place.p((0, 0, z + t)), (w / 2 - t, d / 2), place.yaw, max_height=gap_h - 0.03))
-    return supports[-1:] if rng.random() < 0.5 else [supports[int(rng.integers(len(supports)))]]
+    return supports[-1:] if rng.random() < 0.5 else [one_of(rng, supports)]
 
 
 def furniture_table(b, rng, place: Place, dims, mats, desk=False):
     w, d, h = dims
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    mat = one_of(rng, mats["furniture"])
     t = rng.uniform(0.02, 0.05)
     place.box(b, (0, 0, h - t / 2), (w, d, t), mat, skip=(), name="table top")
     leg_kind = rng.random()
@@ -167,14 +167,14 @@ def furniture_table(b, rng, place: Place, dims, mats, desk=False):
 def furniture_bed(b, rng, place: Place, dims, mats):
     w, length, _h = dims  # local y along the bed, head at +y (against the wall)
     frame_h = rng.uniform(0.2, 0.4)
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    mat = one_of(rng, mats["furniture"])
     place.box(b, (0, 0, frame_h / 2), (w, length, frame_h), mat, skip=("bottom", "back"), name="bed frame")
     mh = rng.uniform(0.12, 0.25)
-    sheet = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+    sheet = one_of(rng, mats["fabric"])
     place.box(b, (0, 0.01, frame_h + mh / 2), (w - 0.04, length - 0.04, mh), sheet, skip=("bottom", "back"),
               name="mattress")
     if rng.random() < 0.7:
-        blanket = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+        blanket = one_of(rng, mats["fabric"])
         bl = length * rng.uniform(0.5, 0.75)
         place.box(b, (0, -length / 2 + bl / 2 - 0.02, frame_h + mh / 2 + 0.02), (w + 0.02, bl + 0.02, mh + 0.05),
                   blanket, skip=("bottom",), name="blanket")
@@ -183,7 +183,7 @@ def furniture_bed(b, rng, place: Place, dims, mats):
     place.box(b, (0, length / 2 - 0.04, frame_h + hb_h / 2), (w + 0.04, 0.06, frame_h + hb_h), mat, tilt=tilt,
               skip=("bottom", "back"), name="headboard")
     n_pillows = 1 if w < 1.2 else 2
-    pil_mat = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+    pil_mat = one_of(rng, mats["fabric"])
     for k in range(n_pillows):
         x = 0 if n_pillows == 1 else (k - 0.5) * w / 2
         b.ellipsoid(place.p((x, length / 2 - 0.3, frame_h + mh + 0.06)),
@@ -193,7 +193,7 @@ def furniture_bed(b, rng, place: Place, dims, mats):
 
 def furniture_sofa(b, rng, place: Place, dims, mats):
     w, d, _h = dims
-    mat = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+    mat = one_of(rng, mats["fabric"])
     seat_h = rng.uniform(0.38, 0.48)
     arm_w = rng.uniform(0.1, 0.22)
     back_d = rng.uniform(0.15, 0.25)
@@ -207,7 +207,7 @@ def furniture_sofa(b, rng, place: Place, dims, mats):
         place.box(b, (s * (w / 2 - arm_w / 2), 0, arm_h / 2), (arm_w, d, arm_h), mat, skip=("bottom", "back"),
                   name="sofa arm")
     if rng.random() < 0.7:
-        pil = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+        pil = one_of(rng, mats["fabric"])
         for s in (-1, 1):
             if rng.random() < 0.7:
                 b.ellipsoid(place.p((s * (w / 2 - arm_w - 0.2), d / 2 - back_d - 0.08, seat_h + 0.18)),
@@ -218,7 +218,7 @@ def furniture_sofa(b, rng, place: Place, dims, mats):
 def furniture_armchair(b, rng, place: Place, dims, mats):
     """Boxy frame with soft (ellipsoid) seat and back cushions."""
     w, d, _h = dims
-    mat = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+    mat = one_of(rng, mats["fabric"])
     base_h = rng.uniform(0.25, 0.35)
     arm_w = rng.uniform(0.1, 0.18)
     arm_h = base_h + rng.uniform(0.2, 0.3)
@@ -228,7 +228,7 @@ def furniture_armchair(b, rng, place: Place, dims, mats):
                   name="armchair arm")
     place.box(b, (0, d / 2 - 0.08, (base_h + arm_h + 0.3) / 2), (w - 2 * arm_w, 0.16, arm_h + 0.3 - base_h + 0.1),
               mat, skip=("bottom",), name="armchair back")
-    cushion = mats["fabric"][int(rng.integers(len(mats["fabric"])))] if rng.random() < 0.5 else mat
+    cushion = one_of(rng, mats["fabric"]) if rng.random() < 0.5 else mat
     b.ellipsoid(place.p((0, -0.05, base_h + 0.05)), ((w - 2 * arm_w) / 2, d / 2 - 0.1, 0.09), place.R, cushion,
                 name="seat cushion")
     b.ellipsoid(place.p((0, d / 2 - 0.22, base_h + 0.3)), ((w - 2 * arm_w) / 2 - 0.02, 0.08, 0.22),
@@ -238,7 +238,7 @@ def furniture_armchair(b, rng, place: Place, dims, mats):
 
 def furniture_chair(b, rng, place: Place, dims, mats):
     w, d, _h = dims
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    mat = one_of(rng, mats["furniture"])
     seat_h = rng.uniform(0.42, 0.48)
     t = rng.uniform(0.03, 0.06)
     place.box(b, (0, 0, seat_h - t / 2), (w, d, t), mat, skip=(), name="chair seat")
@@ -256,14 +256,14 @@ def furniture_chair(b, rng, place: Place, dims, mats):
 
 def furniture_ramp(b, rng, place: Place, dims, mats):
     w, d, h = dims
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))] if rng.random() < 0.5 else mats["floor_alt"]
+    mat = one_of(rng, mats["furniture"]) if rng.random() < 0.5 else mats["floor_alt"]
     b.wedge(place.o, d, w, h, place.yaw + np.pi / 2, mat, name="ramp")
     return []
 
 
 def furniture_steps(b, rng, place: Place, dims, mats):
     w, d, h = dims
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))] if rng.random() < 0.5 else mats["floor_alt"]
+    mat = one_of(rng, mats["furniture"]) if rng.random() < 0.5 else mats["floor_alt"]
     n = int(rng.integers(2, 4))
     for k in range(n):
         depth = d * (n - k) / n
@@ -300,7 +300,7 @@ def furniture_round(b, rng, place: Place, dims, mats, room: Room):
         r = rng.uniform(0.3, 0.45)
         rz = r * rng.uniform(0.5, 0.8)
         b.ellipsoid(place.p((0, 0, rz * 0.95)), (r, r * rng.uniform(0.8, 1.0), rz), place.R,
-                    mats["fabric"][int(rng.integers(len(mats["fabric"])))], name="bean bag")
+                    one_of(rng, mats["fabric"]), name="bean bag")
     elif kind < 0.45:
         r = min(w, d) / 2
         b.cylinder(place.p((0, 0, h / 2)), UP, r, h / 2, mat, caps=(rng.random() < 0.5, True), name="bin")
@@ -334,7 +334,7 @@ def furniture_leaning(b, rng, place: Place, dims, mats):
     """A board, mirror or framed picture leaning against the wall: a slanted box."""
     w, d, h = dims
     angle = rng.uniform(0.08, 0.3)
-    mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    mat = one_of(rng, mats["furniture"])
     tilt = rotation_axis([1, 0, 0], -angle)
     t = 0.03
     faces = place.box(b, (0, d / 2 - np.sin(angle) * h / 2 - t, np.cos(angle) * h / 2), (w, t, h), mat, tilt=tilt,
@@ -371,7 +371,7 @@ def furniture_counter(b, rng, place: Place, dims, mats, room: Room):
     w, d, h = dims
     n_units = max(1, int(round(w / rng.uniform(0.45, 0.8))))
     uw = w / n_units
-    body = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+    body = one_of(rng, mats["furniture"])
     plinth = rng.uniform(0.08, 0.12)
     place.box(b, (0, 0.05, plinth / 2), (w, d - 0.1, plinth), mats["dark"], skip=("bottom", "top", "back"),
               name="counter plinth")

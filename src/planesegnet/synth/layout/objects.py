@@ -7,7 +7,7 @@ import numpy as np
 from .. import textures as tx
 from ..scene import UP, SceneBuilder, Surface, rotation_axis, rotation_z
 from .furniture import Place, Support
-from .room import Room, in_3d, wall_pieces, wall_rotation
+from .room import Room, in_3d, one_of, wall_pieces, wall_rotation
 
 
 def place_small_objects(b: SceneBuilder, rng, support: Support, mats) -> None:
@@ -126,7 +126,7 @@ def add_wall_decor(b: SceneBuilder, rng, room: Room, mats, wall_surfaces) -> Non
             if not any(o[0] - 0.05 < s + w / 2 and o[1] + 0.05 > s - w / 2 for o in wall.openings):
                 b.new_group()
                 d = rng.uniform(0.15, 0.3)
-                mat = mats["furniture"][int(rng.integers(len(mats["furniture"])))]
+                mat = one_of(rng, mats["furniture"])
                 b.box(wall.point(s, zc) + n3 * d / 2, (w, d, 0.025), R, mat, skip=("back",), name="wall shelf")
                 b.end_group()
                 place_small_objects(b, rng, Support(wall.point(s, zc + 0.0125) + n3 * d / 2, (w / 2, d / 2),

@@ -125,6 +125,11 @@ def wall_pieces(length: float, height: float, openings) -> list:
     return pieces
 
 
+def one_of(rng: np.random.Generator, items):
+    """One element of ``items``, uniformly (one ``rng.integers`` draw, so a scene stays a function of its seed)."""
+    return items[int(rng.integers(len(items)))]
+
+
 def in_3d(n2) -> np.ndarray:
     return np.array([n2[0], n2[1], 0.0])
 

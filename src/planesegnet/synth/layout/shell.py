@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..scene import UP, SceneBuilder
-from .room import (Occupancy, Room, Wall, gable_profile, in_3d, knee_height, outline_rects, rect3, under_slope,
-                   wall_pieces, wall_rotation)
+from .room import (Occupancy, Room, Wall, gable_profile, in_3d, knee_height, one_of, outline_rects, rect3,
+                   under_slope, wall_pieces, wall_rotation)
 
 
 def build_room(b: SceneBuilder, rng: np.random.Generator, mats: dict) -> Room:
@@ -41,7 +41,7 @@ def build_room(b: SceneBuilder, rng: np.random.Generator, mats: dict) -> Room:
     plan = ["door"] * n_doors + ["window"] * n_windows + ["alcove"] * n_alcoves + ["niche"] * n_niches
     for what in plan if full_walls else []:
         for _try in range(8):
-            wall = full_walls[int(rng.integers(len(full_walls)))]
+            wall = one_of(rng, full_walls)
             if what == "door":
                 width, z0, z1 = rng.uniform(0.75, 0.95), 0.0, min(rng.uniform(1.95, 2.15), H - 0.15)
             elif what == "window":
@@ -194,7 +194,7 @@ def _curtains(b: SceneBuilder, rng, room: Room, wall: Wall, s0, s1, z1, mats) ->
     r = rng.uniform(0.03, 0.07)
     n3 = in_3d(wall.normal)
     off = rng.uniform(0.06, 0.12)
-    mat = mats["fabric"][int(rng.integers(len(mats["fabric"])))]
+    mat = one_of(rng, mats["fabric"])
     width = rng.uniform(0.25, 0.6)
     b.new_group()
     rod_len = (s1 - s0) + 2 * width + 0.1
