@@ -164,6 +164,10 @@ class AugmentConfig:
     motion_blur_max_px: int = 9
     # largest standard deviation of the Gaussian noise, in 8-bit grey levels
     noise_max_std: float = 8.0
+    # in-plane rotation (a camera rolled about its optical axis): probability, and the largest angle in degrees
+    # (uniform in ±rotate_max_deg); 0: never, and no random draw for it
+    rotate: float = 0.0
+    rotate_max_deg: float = 30.0
 
 
 @dataclass(frozen=True)

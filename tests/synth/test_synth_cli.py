@@ -35,6 +35,7 @@ def test_synth_writes_two_frames(tmp_path):
     (["--min-plane-area", "2"], "--min-plane-area '2'"),
     (["--min-plane-area", "big"], "--min-plane-area 'big'"),
     (["--merge-coplanar", "--sequence", "4"], "--merge-coplanar: not available with --sequence"),
+    (["--camera", "handheld", "--sequence", "4"], "--camera: not available with --sequence"),
 ])
 def test_bad_arguments_give_one_line_errors(tmp_path, args, message):
     r = _planeseg("out", *args, "--quiet", cwd=tmp_path)

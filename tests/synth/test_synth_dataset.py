@@ -113,3 +113,19 @@ def test_min_plane_area_drops_exactly_the_small_planes_of_the_same_frames(tmp_pa
         assert np.array_equal(np.asarray(Image.open(dataset / name)), np.asarray(Image.open(out / name)))
     with pytest.raises(ValueError, match="min_plane_area"):
         generate_dataset(tmp_path / "bad", count=1, seed=0, width=16, height=16, min_plane_area=1.5)
+
+
+def test_handheld_camera_poses_are_recorded_and_re_render(tmp_path):
+    out = generate_dataset(tmp_path / "hh", count=2, seed=3, width=48, height=36, progress=False,
+                           camera_poses="handheld")
+    coco = json.loads((out / "annotations.json").read_text())
+    assert coco["info"]["camera_poses"] == "handheld"
+    image = coco["images"][0]
+    frame = render_scene(image["seed"], 48, 36, focal_px=coco["info"]["focal_px"], camera_poses="handheld")
+    assert np.array_equal(read_rgb(out / image["file_name"]), frame.rgb)
+    room = render_scene(image["seed"], 48, 36, focal_px=coco["info"]["focal_px"])
+    assert not np.array_equal(room.rgb, frame.rgb)  # the same room, another view
+    with pytest.raises(ValueError, match="camera_poses"):
+        generate_dataset(tmp_path / "bad", count=1, seed=0, width=16, height=16, progress=False,
+                         camera_poses="drone")
+    assert not (tmp_path / "bad").exists()

@@ -22,6 +22,8 @@ EXAMPLES = """\
       a fraction of walls, floors, cabinet fronts and table tops textured with crops of real photos
   planeseg synth synth-merged --count 1200 --seed 1000 --merge-coplanar
       a row of cabinet doors touching in the image is one plane, as the depth labeller labels real frames
+  planeseg synth synth-handheld --count 1200 --seed 7000 --camera handheld --merge-coplanar
+      the views of a hand-held recording: steeper looks down at tables and floors, rolled cameras
   planeseg synth seq --sequence 60 --seed 0 --size 320x240
       one scene along a smooth camera path, TUM layout (rgb.txt, depth.txt, groundtruth.txt) with global plane
       ids in labels/ and world planes in planes.json, for `planeseg slam seq --out seq-slam`
@@ -52,6 +54,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--merge-coplanar", action="store_true",
                         help="coplanar faces that touch in the image (a row of cabinet doors, drawer fronts) are one "
                              "instance, as `planeseg label` labels real frames (default: one instance per face)")
+    parser.add_argument("--camera", default="room", choices=("room", "handheld"),
+                        help="camera pitch and roll: room (default: mostly level, pitch -34°..+17°) or handheld "
+                             "(a third looking down at tables and floors, pitch to -57°, half the views rolled, "
+                             "σ 20°)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -70,6 +76,8 @@ def run(args) -> int:
 
     if args.merge_coplanar and args.sequence is not None:
         raise InputError("--merge-coplanar: not available with --sequence")
+    if args.camera != "room" and args.sequence is not None:
+        raise InputError("--camera: not available with --sequence (its camera follows a smooth path)")
     photos = None
     if args.photo_textures is not None:
         if args.sequence is not None:
@@ -99,7 +107,7 @@ def run(args) -> int:
     generate_dataset(out, count=count, seed=seed, width=width, height=height, workers=workers,
                      progress=not args.quiet, focal_px=focal, min_plane_area=min_area,
                      photo_textures=None if photos is None else photos.folder, photo_fraction=photo_fraction,
-                     merge_coplanar=args.merge_coplanar)
+                     merge_coplanar=args.merge_coplanar, camera_poses=args.camera)
     seconds = time.perf_counter() - start
     textured = "" if photos is None else f", photo textures from {len(photos)} photos in {photos.folder}"
     print(f"wrote {count} frames {width}x{height} to {out}/ (annotations.json, rgb/, depth/, depth_clean/, labels/) "

@@ -3,8 +3,9 @@
     sample = augment_sample(sample, rng, cfg=AugmentConfig(), input_size=(240, 320))   # training
     sample = letterbox_sample(sample, input_size=(240, 320))                             # no augmentation
 
-Geometry (expand = zoom out, SSD random crop, mirror, and the final letterbox to the network input) is composed
-into ONE affine map from source to input pixels and applied in one resampling: nothing is ever materialised at
+Geometry (expand = zoom out, SSD random crop, mirror, the final letterbox to the network input, and optionally an
+in-plane rotation about the content's centre, a camera rolled about its optical axis) is composed into ONE affine
+map from source to input pixels and applied in one resampling: nothing is ever materialised at
 the expanded size, the output is written at input resolution only, and image, masks and depth share the same map
 exactly. Photometric distortion, the paper's motion blur and Gaussian noise act afterwards, at input resolution
 (so the blur length and noise level are in network-input pixels, whatever the source resolution).
@@ -92,30 +93,53 @@ def tight_boxes(masks: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Geometry:
-    """u = sx·x + tx, v = sy·y + ty from source to output pixel coordinates (continuous), and the output size.
-    sx < 0 is a mirror. Only axis-aligned maps occur, so the image of a rectangle is a rectangle."""
+    """u = sx·x + tx, v = sy·y + ty from source to output pixel coordinates (continuous), and the output size;
+    sx < 0 is a mirror. Then, if ``angle`` ≠ 0, (u, v) is rotated by R(angle) = [[cos, -sin], [sin, cos]] about
+    (cx, cy): on screen (v down) a positive angle turns the picture clockwise, as rolling the camera
+    counter-clockwise about its optical axis does."""
     sx: float
     sy: float
     tx: float
     ty: float
     out_height: int
     out_width: int
+    angle: float = 0.0
+    cx: float = 0.0
+    cy: float = 0.0
 
     @property
     def mirrored(self) -> bool:
         return self.sx < 0
 
+    @property
+    def rotation(self) -> np.ndarray:
+        """(2, 2) R(angle)"""
+        c, s = math.cos(self.angle), math.sin(self.angle)
+        return np.array([[c, -s], [s, c]], dtype=np.float64)
+
+    def affine(self) -> np.ndarray:
+        """(2, 3) [A | t]: output = A · source + t, continuous pixel coordinates."""
+        r = self.rotation
+        centre = np.array([self.cx, self.cy])
+        a = r @ np.diag([self.sx, self.sy])
+        t = r @ (np.array([self.tx, self.ty]) - centre) + centre
+        return np.concatenate([a, t[:, None]], axis=1)
+
     def opencv_matrix(self, pre_scale_x: float = 1.0, pre_scale_y: float = 1.0) -> np.ndarray:
         """2 × 3 matrix for cv2.warpAffine, whose pixel centres sit at integer coordinates: x_cv = x - 0.5.
         pre_scale: the source was resized by these factors first."""
-        sx, sy = self.sx / pre_scale_x, self.sy / pre_scale_y
-        return np.array([[sx, 0.0, sx * 0.5 + self.tx - 0.5],
-                         [0.0, sy, sy * 0.5 + self.ty - 0.5]], dtype=np.float64)
+        m = self.affine()
+        a = m[:, :2] / np.array([pre_scale_x, pre_scale_y])
+        return np.concatenate([a, (a @ np.array([0.5, 0.5]) + m[:, 2] - 0.5)[:, None]], axis=1)
 
     def content_box(self, height: int, width: int) -> tuple[int, int, int, int]:
-        """Output pixels whose centre lies inside the mapped source rectangle [0, W) × [0, H)."""
-        xs = sorted((self.tx, self.sx * width + self.tx))
-        ys = sorted((self.ty, self.sy * height + self.ty))
+        """Output pixels whose centre lies inside the box around the mapped source rectangle [0, W) × [0, H)
+        (the rectangle itself when there is no rotation)."""
+        corners = np.array([[0.0, 0.0], [width, 0.0], [0.0, height], [width, height]])
+        m = self.affine()
+        mapped = corners @ m[:, :2].T + m[:, 2]
+        xs = (mapped[:, 0].min(), mapped[:, 0].max())
+        ys = (mapped[:, 1].min(), mapped[:, 1].max())
 
         def pixel_range(lo, hi, n):
             a = min(max(math.ceil(lo - 0.5), 0), n)
@@ -175,7 +199,20 @@ def random_crop_window(rng: np.random.Generator, boxes: np.ndarray, width: float
 
 def sample_geometry(rng: np.random.Generator, *, height: int, width: int, boxes: np.ndarray,
                     input_size: tuple[int, int], cfg: AugmentConfig) -> Geometry:
-    """Random expand -> crop -> mirror -> letterbox, composed into one Geometry (source -> network input)."""
+    """Random expand -> crop -> mirror -> letterbox -> rotation (probability ``cfg.rotate``, about the centre of
+    the crop), composed into one Geometry (source -> network input)."""
+    geometry = _sample_axis_aligned(rng, height=height, width=width, boxes=boxes, input_size=input_size, cfg=cfg)
+    if cfg.rotate > 0 and cfg.rotate_max_deg > 0:  # no draw otherwise: configurations without it are unchanged
+        turn, angle = rng.random(), math.radians(rng.uniform(-cfg.rotate_max_deg, cfg.rotate_max_deg))
+        if turn < cfg.rotate:
+            x1, y1, x2, y2 = geometry.content_box(height, width)
+            geometry = replace(geometry, angle=angle, cx=(x1 + x2) / 2, cy=(y1 + y2) / 2)
+    return geometry
+
+
+def _sample_axis_aligned(rng: np.random.Generator, *, height: int, width: int, boxes: np.ndarray,
+                         input_size: tuple[int, int], cfg: AugmentConfig) -> Geometry:
+    """expand -> crop -> mirror -> letterbox"""
     # expand: the image sits at (ox, oy) on a canvas `ratio` times its size (SSD zoom-out, probability 1/2)
     ox = oy = 0.0
     canvas_w, canvas_h = float(width), float(height)
@@ -241,7 +278,9 @@ def warp_sample(sample: PlaneSample, geometry: Geometry, *, fill=(0, 0, 0), min_
                 image: Optional[np.ndarray] = None) -> PlaneSample:
     """Apply ``geometry`` to everything in ``sample`` (the ignore mask is warped as the plane masks are); planes
     left with fewer than ``min_instance_area_px`` mask pixels are dropped, boxes are the tight boxes of the warped
-    masks, a mirror negates the normals' x.
+    masks, a mirror negates the normals' x, a rotation turns the normals' (x, y) by the same R(angle) (the
+    rotation is taken as one about the principal point: exact for the normal, whose direction a shift of the
+    image does not change).
     ``image``: an already warped image to use instead (the letterbox of inference)."""
     h, w = sample.image.shape[:2]
     out_image = warp_image(sample.image, geometry, fill=fill) if image is None else image
@@ -256,6 +295,9 @@ def warp_sample(sample: PlaneSample, geometry: Geometry, *, fill=(0, 0, 0), min_
     if geometry.mirrored:
         # mirroring the image is mirroring the camera's x axis: n·X + d = 0 holds with nx -> -nx
         planes[:, 0] = -planes[:, 0]
+    if geometry.angle:
+        # rolling the camera: X' = Rz X, so n' = Rz n, d unchanged
+        planes[:, :2] = (planes[:, :2].astype(np.float64) @ geometry.rotation.T).astype(np.float32)
     keep = masks.sum(axis=(1, 2)) >= max(1, min_instance_area_px)
     masks = masks[keep]
     ignore = None if sample.ignore is None else warp_masks(sample.ignore[None], geometry)[0]

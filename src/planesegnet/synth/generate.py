@@ -77,11 +77,11 @@ def frame_annotations(frame: SynthFrame) -> list[dict]:
 
 def _write_frame(task) -> tuple[dict, list[dict]]:
     """Render one frame and write its images; returns (image entry, annotations). Runs in worker processes."""
-    index, seed, out_dir, width, height, focal_px, stem, min_px, photo_dir, photo_fraction, merge = task
+    index, seed, out_dir, width, height, focal_px, stem, min_px, photo_dir, photo_fraction, merge, poses = task
     out_dir = Path(out_dir)
     photos = None if photo_dir is None else photo_bank(photo_dir)
     frame = render_scene(seed, width, height, focal_px=focal_px, min_instance_pixels=min_px, photo_textures=photos,
-                         photo_fraction=photo_fraction, merge_coplanar=merge)
+                         photo_fraction=photo_fraction, merge_coplanar=merge, camera_poses=poses)
     write_image_atomic(out_dir / "rgb" / f"{stem}.png", frame.rgb, compress_level=_PNG_LEVEL)
     write_image_atomic(out_dir / "depth" / f"{stem}.png", _depth_png(frame.depth), compress_level=_PNG_LEVEL)
     write_image_atomic(out_dir / "depth_clean" / f"{stem}.png", _depth_png(frame.depth_clean),
@@ -129,7 +129,8 @@ def _single_threaded_children():
 def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int, workers: int = 1,
                      progress: bool = True, focal_px: float | None = None,
                      min_plane_area: float | None = None, photo_textures=None,
-                     photo_fraction: float = 0.5, merge_coplanar: bool = False) -> Path:
+                     photo_fraction: float = 0.5, merge_coplanar: bool = False,
+                     camera_poses: str = "room") -> Path:
     """Render ``count`` frames into ``out_dir`` (layout in the module docstring) and return its path.
 
     Frames are written as they finish (each file atomically); ``annotations.json`` is written last, so
@@ -143,6 +144,8 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
     depth are those of the same seed without photos; each image entry lists its ``photos`` (file names).
     ``merge_coplanar``: coplanar faces that touch in the image are one instance (``planesegnet.synth.coplanar``),
     as ``planeseg label`` labels real frames; recorded in ``info["merge_coplanar"]``.
+    ``camera_poses``: ``"room"`` (default) or ``"handheld"``, the camera's pitch and roll
+    (``planesegnet.synth.layout.camera``); other than the default, recorded in ``info["camera_poses"]``.
     """
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
@@ -150,6 +153,10 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
+    from .layout.camera import CAMERA_POSES
+
+    if camera_poses not in CAMERA_POSES:
+        raise ValueError(f"camera_poses must be one of {', '.join(CAMERA_POSES)}, got {camera_poses!r}")
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir}: exists and is not a folder")
@@ -165,7 +172,7 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         photos = photo_bank(photo_dir)  # a missing or empty folder fails here, before anything is written
     digits = max(6, len(str(count - 1)))
     tasks = [(i, frame_seed(seed, i), str(out_dir), width, height, focal, f"{i:0{digits}d}", min_px,
-              photo_dir, photo_fraction, bool(merge_coplanar)) for i in range(count)]
+              photo_dir, photo_fraction, bool(merge_coplanar), camera_poses) for i in range(count)]
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "intrinsics.json", {"fx": focal, "fy": focal, "cx": width / 2.0, "cy": height / 2.0,
                                                     "width": width, "height": height, "depth_scale": DEPTH_SCALE},
@@ -212,6 +219,8 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         "annotations": coco_annotations,
         "categories": [{"id": 1, "name": "plane", "supercategory": "plane"}],
     }
+    if camera_poses != "room":
+        coco["info"]["camera_poses"] = camera_poses
     if merge_coplanar:
         from .coplanar import merge_settings
 

@@ -680,7 +680,8 @@ def _preview_score(scene: Scene, cam: Camera) -> tuple[bool, float]:
 
 def render_scene(seed: int, width: int, height: int, *, focal_px: float | None = None,
                  min_instance_pixels: int | None = None, timings: dict | None = None,
-                 photo_textures=None, photo_fraction: float = 0.5, merge_coplanar: bool = False) -> SynthFrame:
+                 photo_textures=None, photo_fraction: float = 0.5, merge_coplanar: bool = False,
+                 camera_poses: str = "room") -> SynthFrame:
     """Render synthetic indoor frame number ``seed`` at ``width`` × ``height`` pixels.
 
     The frame is a pure function of (seed, width, height, focal_px): the scene layout, textures, light,
@@ -696,6 +697,9 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
 
     ``merge_coplanar``: coplanar surfaces that touch in the image (a row of cabinet doors, drawer fronts) are one
     instance, as the depth labeller sees them (``planesegnet.synth.coplanar``); the image and depth are unchanged.
+
+    ``camera_poses``: the distribution of camera pitch and roll, ``"room"`` or ``"handheld"``
+    (``planesegnet.synth.layout.camera``).
     """
     import time
 
@@ -719,7 +723,7 @@ def render_scene(seed: int, width: int, height: int, *, focal_px: float | None =
     cx, cy = width / 2.0, height / 2.0
     best = None
     for _attempt in range(10):
-        pos, rot = sample_camera_pose(rng, room, targets)
+        pos, rot = sample_camera_pose(rng, room, targets, camera_poses)
         cam = Camera(width, height, fx, fx, cx, cy, rot, pos)
         ok, score = _preview_score(scene, cam)
         if best is None or score > best[0]:
