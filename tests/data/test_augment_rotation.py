@@ -92,8 +92,9 @@ def test_rotation_about_the_principal_point_keeps_every_plane_equation(angle_deg
     residuals = _plane_residuals(out.depth, labels, out.planes, fx, fy, cx, cy, erode=2)
     assert len(residuals) >= 3
     # the test can fail: the planes' unturned normals do not fit the turned depth
-    kept = [i for i in range(k) if masks[i].sum() > 0]
-    unturned = _plane_residuals(out.depth, labels, sample.planes[kept[:len(out)]], fx, fy, cx, cy, erode=2)
+    unturned = out.planes.copy()
+    unturned[:, :2] = unturned[:, :2] @ geometry.rotation.astype(np.float32)  # R^T undone: the same planes
+    unturned = _plane_residuals(out.depth, labels, unturned, fx, fy, cx, cy, erode=2)
     assert max(r.max() for r in unturned) > 0.05
     worst = max(r.max() for r in residuals)
     if angle_deg % 90 == 0:  # pixel centres land on pixel centres: exact
