@@ -83,8 +83,9 @@ def test_holdout_split_by_time():
         holdout_split([0.0, 0.1], 0.5, 1.0)
 
 
-def _tum_like(root: Path, n=6):
-    """A TUM-layout folder (fr1 camera by name): a wall at 2 m, a floor below, a 12 x 12 px box on the wall."""
+def _tum_like(root: Path, n=6, grey=False):
+    """A TUM-layout folder (fr1 camera by name): a wall at 2 m, a floor below, a 12 x 12 px box on the wall;
+    colour noise, or with ``grey`` one flat grey."""
     (root / "rgb").mkdir(parents=True)
     (root / "depth").mkdir()
     h, w = 120, 160
@@ -100,7 +101,8 @@ def _tum_like(root: Path, n=6):
         rng = np.random.default_rng(k)
         depth = depth + rng.normal(0, 0.002, depth.shape) * (depth > 0)
         Image.fromarray(np.round(depth * 5000).astype(np.uint16)).save(root / "depth" / f"{t:.6f}.png")
-        Image.fromarray(rng.integers(0, 255, (h, w, 3), dtype=np.uint8)).save(root / "rgb" / f"{t:.6f}.png")
+        rgb = np.full((h, w, 3), 128, np.uint8) if grey else rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+        Image.fromarray(rgb).save(root / "rgb" / f"{t:.6f}.png")
         rgb_lines.append(f"{t:.6f} rgb/{t:.6f}.png\n")
         depth_lines.append(f"{t:.6f} depth/{t:.6f}.png\n")
     (root / "rgb.txt").write_text("".join(rgb_lines))
@@ -147,6 +149,30 @@ def test_label_command_writes_training_label_files(tmp_path, capsys):
 
     stats = load_statistics(out / "training_labels_train.json")
     assert stats.instances == sum(1 for a in train["annotations"] if not a["iscrowd"])
+
+
+def test_label_command_grows_planes_into_the_blind_strip(tmp_path, capsys):
+    data = _tum_like(tmp_path / "rec", n=2, grey=True)
+    out = tmp_path / "out"
+    assert main(["label", "--rgbd", str(data), "--out", str(out), "--format", "tum", "--quiet"]) == 0
+
+    def labels(*extra):
+        assert main(["label", "--rgbd", str(data), "--out", str(out), "--format", "tum", "--quiet", "--resume",
+                     "--training-labels", "--border-ignore", "0", *extra]) == 0
+        coco = json.loads((out / "training_labels.json").read_text())
+        planes = sum(a["area"] for a in coco["annotations"] if not a["iscrowd"])
+        no_depth = sum(a["area"] for a in coco["annotations"] if a.get("ignore") == "no_depth")
+        return coco["info"]["rules"], planes, no_depth
+
+    rules_off, planes_off, no_depth_off = labels()
+    rules_on, planes_on, no_depth_on = labels("--grow-no-depth", "10")
+    assert rules_off["grow_no_depth"] == 0 and rules_on["grow_no_depth"] == 10
+    # the 6-column blind strip beside the grey wall (and floor) is theirs now, and no longer ignored
+    assert no_depth_off >= 2 * 6 * 100 and no_depth_on < no_depth_off / 4
+    assert planes_on - planes_off == no_depth_off - no_depth_on
+    assert main(["label", "--rgbd", str(data), "--out", str(out), "--format", "tum", "--quiet", "--resume",
+                 "--training-labels", "--grow-no-depth", "-2"]) != 0
+    assert "--grow-no-depth must be a colour distance" in capsys.readouterr().err
 
 
 def test_training_labels_need_labelled_frames(tmp_path):

@@ -64,6 +64,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="depth-less pixels that no plane covers: ignore regions (default) or background")
     t.add_argument("--border-ignore", type=int, default=2, metavar="PX",
                    help="ignore band of PX pixels on each side of a plane outline (default 2; 0 = none)")
+    t.add_argument("--grow-no-depth", type=float, default=0.0, metavar="DE",
+                   help="depth-less pixels that continue a plane they touch (no colour edge between, colour within "
+                        "DE of the plane's, CIELAB; the ray meets the plane in front) join it instead of being "
+                        "ignore regions (labelling/depthless.py; default 0 = off; docs/DATA.md)")
     t.add_argument("--holdout", type=float, default=None, metavar="F",
                    help="time split: the last F of the frames -> training_labels_holdout.json (+ "
                         "annotations_holdout.json, all planes), the rest -> training_labels_train.json")
@@ -128,7 +132,7 @@ def run(args) -> int:
         if shard[1] > 1:
             raise InputError("--training-labels: run it once all shards are done (without --shard)")
         rules = TrainingLabelRules(min_area=args.min_area, fragments=args.fragments, no_depth=args.no_depth,
-                                   border_px=args.border_ignore).validate()
+                                   border_px=args.border_ignore, grow_no_depth=args.grow_no_depth).validate()
     summary = label_dataset(args.rgbd, args.out, format=args.format, workers=args.workers, shard=shard,
                             resume=args.resume, params=params, progress=not args.quiet, limit=args.limit,
                             reader_options=options, crop=args.crop)

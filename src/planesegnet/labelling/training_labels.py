@@ -53,6 +53,7 @@ class TrainingLabelRules:
     border_px: int = 2            # ignore band on each side of a plane's outline (0: none)
     fill_holes: bool = True       # fill enclosed depth-less or tiny holes of a plane
     small_hole: float = 0.0005    # "tiny" hole: under this fraction of the image
+    grow_no_depth: float = 0.0    # > 0: depth-less pixels continuing a plane within this ΔE join it (depthless.py)
 
     def validate(self) -> "TrainingLabelRules":
         if not 0.0 <= self.min_area < 1.0:
@@ -65,6 +66,9 @@ class TrainingLabelRules:
             raise InputError(f"--border-ignore must be >= 0 pixels, got {self.border_px}")
         if not 0.0 <= self.small_hole < 1.0:
             raise InputError(f"small_hole must be in [0, 1), got {self.small_hole}")
+        if not (0.0 <= self.grow_no_depth < 100.0):
+            raise InputError(f"--grow-no-depth must be a colour distance (ΔE) in [0, 100), 0 = off; "
+                             f"got {self.grow_no_depth}")
         return self
 
 
@@ -99,9 +103,11 @@ def _fill_holes(mask: np.ndarray, free: np.ndarray, no_depth: np.ndarray, small_
 
 
 def frame_training_labels(label_map: np.ndarray, depth_valid: Optional[np.ndarray],
-                          rules: TrainingLabelRules) -> FrameLabels:
+                          rules: TrainingLabelRules, *, rgb: Optional[np.ndarray] = None,
+                          equations: Optional[list] = None, intrinsics=None) -> FrameLabels:
     """label_map (H, W) uint16 (k = instance k - 1, 0 = none); depth_valid (H, W) bool or None (unknown:
-    no ``no_depth`` region and only tiny holes filled)."""
+    no ``no_depth`` region and only tiny holes filled). ``rules.grow_no_depth`` needs ``rgb`` (H, W, 3) uint8,
+    ``equations`` (instance k's [nx, ny, nz, d] at index k) and ``intrinsics``."""
     h, w = label_map.shape
     n = int(label_map.max())
     areas = np.bincount(label_map.ravel(), minlength=n + 1)
@@ -116,6 +122,14 @@ def frame_training_labels(label_map: np.ndarray, depth_valid: Optional[np.ndarra
         if rules.fill_holes:
             mask = _fill_holes(mask, unlabelled, no_depth, small_px)
         planes.append((int(label) - 1, mask))
+    if rules.grow_no_depth > 0 and depth_valid is not None and planes:
+        if rgb is None or equations is None or intrinsics is None:
+            raise InputError("--grow-no-depth needs the frame's RGB image, plane equations and intrinsics")
+        from .depthless import GrowParams, grow_into_no_depth
+
+        grown = grow_into_no_depth([m for _, m in planes], [equations[k] for k, _ in planes], no_depth, unlabelled,
+                                   rgb, intrinsics, GrowParams(max_colour=rules.grow_no_depth))
+        planes = [(k, m) for (k, _), m in zip(planes, grown)]
     covered = np.zeros((h, w), bool)
     for _, m in planes:
         covered |= m
@@ -191,7 +205,11 @@ def write_training_labels(out, reader, rules: TrainingLabelRules, *, holdout: Op
         if label_map.shape != (rec["height"], rec["width"]) or int(label_map.max()) > len(rec["annotations"]):
             raise InputError(f"{out / 'labels' / (name + '.png')}: does not match frames/{name}.json")
         frame = reader[i]
-        result = frame_training_labels(label_map, frame.depth > 0, rules)
+        if rules.grow_no_depth > 0 and frame.rgb is None:
+            raise InputError(f"--grow-no-depth: frame {name} has no RGB image")
+        result = frame_training_labels(label_map, frame.depth > 0, rules, rgb=frame.rgb,
+                                       equations=[a["plane"] for a in rec["annotations"]],
+                                       intrinsics=frame.intrinsics)
         image_id = i + 1  # as the labeller's annotations.json: dataset index + 1
         image = {"id": image_id, "file_name": rec["file_name"], "width": rec["width"], "height": rec["height"],
                  "frame": name}

@@ -153,10 +153,9 @@ def generate_dataset(out_dir, *, count: int, seed: int, width: int, height: int,
         raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
-    from .layout.camera import CAMERA_POSES
+    from .layout.camera import check_camera_poses
 
-    if camera_poses not in CAMERA_POSES:
-        raise ValueError(f"camera_poses must be one of {', '.join(CAMERA_POSES)}, got {camera_poses!r}")
+    check_camera_poses(camera_poses, "camera_poses")  # before anything is written
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"{out_dir}: exists and is not a folder")

@@ -18,13 +18,19 @@ from .room import Room, one_of
 CAMERA_POSES = ("room", "handheld")
 
 
+def check_camera_poses(poses: str, name: str = "camera poses") -> str:
+    """``poses`` if it is one of CAMERA_POSES, else ValueError naming ``name`` and the choices."""
+    if poses not in CAMERA_POSES:
+        raise ValueError(f"{name} must be one of {', '.join(CAMERA_POSES)}, got {poses!r}")
+    return poses
+
+
 def sample_camera_pose(rng: np.random.Generator, room: Room, targets: list, poses: str = "room"
                        ) -> tuple[np.ndarray, np.ndarray]:
     """A hand-held (1.1–1.8 m) or robot (0.5–1.1 m) camera standing in free space, looking at furniture or a
     wall; pitch and roll from the distribution ``poses`` (module docstring).
     Returns (position (3,), world-from-camera rotation (3, 3))."""
-    if poses not in CAMERA_POSES:
-        raise ValueError(f"camera poses must be one of {', '.join(CAMERA_POSES)}, got {poses!r}")
+    check_camera_poses(poses)
     free = room.occupancy.free_points(0.35)
     if len(free) == 0:
         free = room.occupancy.free_points(0.1)
