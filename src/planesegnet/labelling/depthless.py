@@ -37,7 +37,7 @@ _CROSS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)  # 4-neighbourhoo
 
 @dataclass(frozen=True)
 class GrowParams:
-    max_colour: float = 12.0       # ΔE (CIELAB) from the plane's colour near the component
+    max_colour: float = 10.0       # ΔE (CIELAB) from the plane's colour near the component (--grow-no-depth)
     ring_px: int = 6               # the plane's colour is its mean over its pixels this close to the component
     max_ratio: float = 1.0         # a plane grows by at most this fraction of its own area
     max_depth_m: float = 10.0      # the ray meets the plane closer than this
