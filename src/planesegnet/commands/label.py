@@ -67,7 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--grow-no-depth", type=float, default=0.0, metavar="DE",
                    help="depth-less pixels that continue a plane they touch (no colour edge between, colour within "
                         "DE of the plane's, CIELAB; the ray meets the plane in front) join it instead of being "
-                        "ignore regions (labelling/depthless.py; default 0 = off; docs/DATA.md)")
+                        "ignore regions (labelling/depthless.py; default 0 = off; 10 as measured in "
+                        "docs/TRAINING.md, Real data)")
     t.add_argument("--holdout", type=float, default=None, metavar="F",
                    help="time split: the last F of the frames -> training_labels_holdout.json (+ "
                         "annotations_holdout.json, all planes), the rest -> training_labels_train.json")

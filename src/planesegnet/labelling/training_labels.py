@@ -9,7 +9,9 @@ frames ~60 per image, most of them fragments of clutter (shelves, keyboards, pap
 
 - **a plane** = a labelled instance covering at least ``min_area`` of the image (default 1 %, as the bundled model
   is trained and evaluated). Enclosed holes in it that have no depth (dark or shiny spots: screens, black plastic)
-  or are tiny (< ``small_hole`` of the image) are filled: the sensor saw nothing there, the plane goes on.
+  or are tiny (< ``small_hole`` of the image) are filled: the sensor saw nothing there, the plane goes on. With
+  ``grow_no_depth`` (ΔE, ``--grow-no-depth``) a plane also takes the depth-less pixels that continue it
+  (``labelling/depthless.py``).
 - **ignore regions**, written as COCO crowd annotations (``iscrowd: 1``, RLE, ``"ignore": reason``), which the
   trainer reads as "no loss here" and COCO evaluation as "detections here are neither right nor wrong":
   ``fragments``: the labelled instances under ``min_area`` (they are planar, so calling them background would
