@@ -2,7 +2,7 @@
 make of the labeller's planes, on synthetic RGB-D frames whose sensor loses depth as a Kinect does (near range,
 black and glossy materials, grazing angles, edges, blobs: planesegnet/synth/sensor.py).
 
-    .venv/bin/python bench/bench_training_labels.py                        # 30 frames 640x480, grow ΔE 12
+    .venv/bin/python bench/bench_training_labels.py                        # 30 frames 640x480, grow ΔE 10
     .venv/bin/python bench/bench_training_labels.py --frames 60 --grow 8,12,16 --json
 
 For each rule set (the default rules, then ``grow_no_depth`` = each --grow value) and each ground-truth plane
@@ -53,7 +53,7 @@ def main(argv=None) -> int:
     p.add_argument("--size", default="640x480")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--min-area", type=float, default=0.01)
-    p.add_argument("--grow", default="12", help="comma-separated grow_no_depth values (ΔE) to compare with off")
+    p.add_argument("--grow", default="10", help="comma-separated grow_no_depth values (ΔE) to compare with off")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
 
