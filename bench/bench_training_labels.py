@@ -75,13 +75,15 @@ def main(argv=None) -> int:
         areas = np.bincount(gt.ravel())
         ids = [i for i in range(1, len(areas)) if areas[i] >= args.min_area * gt.size]
         label_map = seg.labels.astype(np.uint16)
-        base = dict(frame_training_labels(label_map, f.depth > 0, TrainingLabelRules()).planes)
+        base: dict = {}  # the default rules' planes: settings[0] is off
         for s in settings:
             t0 = time.perf_counter()
             lab = frame_training_labels(label_map, f.depth > 0, TrainingLabelRules(grow_no_depth=s), rgb=f.rgb,
                                         equations=list(seg.planes), intrinsics=k)
             a = acc[s]
             a["ms"].append(1000 * (time.perf_counter() - t0))
+            if s == 0:
+                base = dict(lab.planes)
             masks = [m for _, m in lab.planes]
             n, best, owner = match(gt, ids, masks)
             a["planes"] += len(ids)

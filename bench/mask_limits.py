@@ -12,32 +12,13 @@ masks disagree most.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from planesegnet.evaluation.coco import GroundTruth, _decode_masks  # noqa: E402
-
-
-class ReasonVoid(GroundTruth):
-    """Ground truth whose void pixels are those of the ignore regions of the given kinds only."""
-
-    @classmethod
-    def with_reasons(cls, gt: GroundTruth, reasons_by_image: dict, reasons: set) -> "ReasonVoid":
-        out = cls.__new__(cls)
-        out.__dict__.update(gt.__dict__)
-        out._reasons, out._keep = reasons_by_image, reasons
-        return out
-
-    def void(self, image_id: int):
-        img = self._by_id[image_id]
-        crowd = [a for a in self._anns[image_id] if a["iscrowd"]]
-        # crowd annotations keep the file's order (GroundTruth.load), so they pair with the file's reasons
-        masks = [a["segmentation"] for a, why in zip(crowd, self._reasons.get(image_id, [])) if why in self._keep]
-        return _decode_masks(masks, img.height, img.width).any(axis=0) if masks else None
+from planesegnet.evaluation.coco import GroundTruth  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -53,26 +34,22 @@ def main(argv=None) -> int:
     from planesegnet.evaluation.evaluator import COCOEvaluator, model_samples, run_evaluation
 
     gt = GroundTruth.load(args.annotations)
-    reasons_by_image: dict = {}
-    for a in json.loads(args.annotations.read_text())["annotations"]:
-        if a.get("iscrowd"):
-            reasons_by_image.setdefault(a["image_id"], []).append(a.get("ignore"))
     ids = [im.id for im in gt.images][: args.limit]
     model = PlaneSegNet.from_pretrained(args.model)
     samples = list(model_samples(gt, model, images_dir=args.annotations.parent, image_ids=ids))
 
-    def score(truth, void):
-        m = run_evaluation(iter(samples), COCOEvaluator(truth, void_pixels=void), progress=False).metrics
+    def score(void, reasons):
+        evaluator = COCOEvaluator(gt, void_pixels=void, void_reasons=reasons)
+        m = run_evaluation(iter(samples), evaluator, progress=False).metrics
         return m["box"]["AP50"], m["mask"]["AP50"], m["mask"]["AP"]
 
     print(f"{args.annotations}: {len(ids)} images, model {args.model or 'bundled'}")
     print("| void pixels | box AP50 | mask AP50 | mask AP |\n|---|---|---|---|")
-    rows = [("none (COCO)", gt, False)]
-    reasons = [r for r in args.reasons.split(",") if r]
-    rows += [(r, ReasonVoid.with_reasons(gt, reasons_by_image, {r}), True) for r in reasons]
-    rows.append(("all (--void-pixels)", gt, True))
-    for name, truth, void in rows:
-        print("| {} | {:.1f} | {:.1f} | {:.1f} |".format(name, *score(truth, void)))
+    rows = [("none (COCO)", False, None)]
+    rows += [(r, True, {r}) for r in args.reasons.split(",") if r]
+    rows.append(("all (--void-pixels)", True, None))
+    for name, void, reasons in rows:
+        print("| {} | {:.1f} | {:.1f} | {:.1f} |".format(name, *score(void, reasons)))
     print("\n| mask threshold | mask AP50 | mask AP |\n|---|---|---|")
     for t in [float(v) for v in args.thresholds.split(",") if v]:
         model.cfg = replace(model.cfg, post=replace(model.cfg.post, mask_threshold=t))

@@ -245,3 +245,10 @@ def test_void_pixels_leave_ignore_regions_out_of_both_masks(coco):
     assert ap[True] == pytest.approx(100.0)
     assert int(gt.with_void_removed().planes(1).masks.sum()) == 40 * 8
     assert int(gt.planes(1).masks.sum()) == 400  # the original is not changed by making the copy
+    # one kind of ignore region at a time: the band alone leaves 800 depth-less px against the prediction
+    # (IoU 320 / 1040), no_depth alone makes it right (IoU 400 / 400)
+    assert int(gt.void(1, {"border"}).sum()) == 40 * 4 and gt.void(1, {"fragments"}) is None
+    for reasons, expected in (({"border"}, 0.0), ({"no_depth"}, 100.0)):
+        evaluator = COCOEvaluator(gt, void_pixels=True, void_reasons=reasons)
+        run = run_evaluation(results_samples(gt, results, image_ids=[1]), evaluator, progress=False)
+        assert run.metrics["mask"]["AP50"] == pytest.approx(expected)

@@ -143,11 +143,16 @@ class GroundTruth:
                                       where=f"{where} (image {image_id})")
             bbox = (_check_bbox(ann["bbox"], where) if "bbox" in ann
                     else [float(v) for v in mask_utils.toBbox(rle)])
-            self._anns[image_id].append({
+            entry = {
                 "image_id": int(image_id), "category_id": PLANE_CATEGORY_ID, "segmentation": rle, "bbox": bbox,
                 # recomputed from the mask: COCOeval uses it for its small/medium/large ranges
                 "area": float(mask_utils.area(rle)), "iscrowd": int(bool(ann.get("iscrowd", 0))),
-            })
+            }
+            if entry["iscrowd"] and ann.get("ignore") is not None:
+                # the training labels' reason (fragments, no_depth, border), under a key of its own: COCOeval
+                # writes its own "ignore" flag into the annotations it is given
+                entry["ignore_reason"] = str(ann["ignore"])
+            self._anns[image_id].append(entry)
         if other_categories:
             self.warnings.append(f"{source}: ignored annotations of categories other than plane "
                                  f"({PLANE_CATEGORY_ID}): {_fmt_ids(sorted(map(str, other_categories)))}")
@@ -186,19 +191,22 @@ class GroundTruth:
         boxes = _xywh_to_xyxy([a["bbox"] for a in anns]) if anns else np.zeros((0, 4))
         return Planes(masks=masks, boxes=boxes, scores=np.ones(len(anns), dtype=np.float32))
 
-    def void(self, image_id: int) -> Optional[np.ndarray]:
-        """(H, W) bool: the union of the image's ignore regions (``iscrowd: 1``); None where it has none."""
+    def void(self, image_id: int, reasons: Optional[Iterable[str]] = None) -> Optional[np.ndarray]:
+        """(H, W) bool: the union of the image's ignore regions (``iscrowd: 1``), or of those whose ``"ignore"``
+        reason is in ``reasons``; None where there is none."""
         img = self._by_id[image_id]
-        crowd = [a["segmentation"] for a in self._anns[image_id] if a["iscrowd"]]
+        keep = None if reasons is None else set(reasons)
+        crowd = [a["segmentation"] for a in self._anns[image_id]
+                 if a["iscrowd"] and (keep is None or a.get("ignore_reason") in keep)]
         return _decode_masks(crowd, img.height, img.width).any(axis=0) if crowd else None
 
-    def with_void_removed(self) -> "GroundTruth":
-        """A copy whose plane masks leave out the pixels of their image's ignore regions (the void-pixel
-        convention of ``COCOEvaluator``); boxes, crowd regions and ids stay as they are."""
+    def with_void_removed(self, reasons: Optional[Iterable[str]] = None) -> "GroundTruth":
+        """A copy whose plane masks leave out the pixels of their image's ignore regions (those of ``reasons``
+        only, if given; the void-pixel convention of ``COCOEvaluator``); boxes, crowd regions and ids stay."""
         out = copy.copy(self)
         out._anns, out._coco = {}, None
         for img in self.images:
-            void = self.void(img.id)
+            void = self.void(img.id, reasons)
             anns = [dict(a) for a in self._anns[img.id]]
             if void is not None:
                 for a in anns:

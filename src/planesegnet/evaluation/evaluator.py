@@ -118,10 +118,14 @@ class COCOEvaluator(DatasetEvaluator):
     both the predicted and the ground-truth masks, as Cityscapes does with its void pixels: what a label does not
     know (no depth, fragments, outline bands) counts neither way. The default is COCO's convention, where a crowd
     region only absorbs detections that match it and its pixels inside a predicted mask count against it.
+    ``void_reasons`` restricts the void pixels to the ignore regions of those ``"ignore"`` reasons
+    (bench/mask_limits.py: one kind at a time).
     """
 
-    def __init__(self, ground_truth: GroundTruth, *, void_pixels: bool = False):
-        self.ground_truth = ground_truth.with_void_removed() if void_pixels else ground_truth
+    def __init__(self, ground_truth: GroundTruth, *, void_pixels: bool = False,
+                 void_reasons: Optional[Iterable[str]] = None):
+        self.void_reasons = None if void_reasons is None else frozenset(void_reasons)
+        self.ground_truth = ground_truth.with_void_removed(self.void_reasons) if void_pixels else ground_truth
         self.void_pixels = void_pixels
         self.reset()
 
@@ -144,7 +148,7 @@ class COCOEvaluator(DatasetEvaluator):
             raise ValueError(f"image {sample.image.id}: {len(records)} result records for {len(sample.pred)} planes")
         self._candidates[sample.image.id] = len(records)
         self._records.extend(records)
-        void = self.ground_truth.void(sample.image.id) if self.void_pixels else None
+        void = self.ground_truth.void(sample.image.id, self.void_reasons) if self.void_pixels else None
         if void is None:
             self._scored.extend(records)
         else:  # the same detections, their masks without the void pixels (results files keep the full masks)

@@ -49,8 +49,7 @@ class GrowParams:
 
 def _lab(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) float32 CIELAB (L* 0..100, a*, b* about 0) of an 8-bit RGB image."""
-    lab = cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8).astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)
-    return lab
+    return cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8).astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)
 
 
 def plane_depth(plane, rays: tuple[np.ndarray, np.ndarray]) -> np.ndarray:

@@ -207,11 +207,12 @@ def write_training_labels(out, reader, rules: TrainingLabelRules, *, holdout: Op
         if label_map.shape != (rec["height"], rec["width"]) or int(label_map.max()) > len(rec["annotations"]):
             raise InputError(f"{out / 'labels' / (name + '.png')}: does not match frames/{name}.json")
         frame = reader[i]
-        if rules.grow_no_depth > 0 and frame.rgb is None:
-            raise InputError(f"--grow-no-depth: frame {name} has no RGB image")
-        result = frame_training_labels(label_map, frame.depth > 0, rules, rgb=frame.rgb,
-                                       equations=[a["plane"] for a in rec["annotations"]],
-                                       intrinsics=frame.intrinsics)
+        try:
+            result = frame_training_labels(label_map, frame.depth > 0, rules, rgb=frame.rgb,
+                                           equations=[a["plane"] for a in rec["annotations"]],
+                                           intrinsics=frame.intrinsics)
+        except InputError as e:  # e.g. --grow-no-depth on a frame without RGB: name the frame
+            raise InputError(f"frame {name}: {e}") from None
         image_id = i + 1  # as the labeller's annotations.json: dataset index + 1
         image = {"id": image_id, "file_name": rec["file_name"], "width": rec["width"], "height": rec["height"],
                  "frame": name}
