@@ -144,6 +144,10 @@ class LossConfig:
     ignore_ioa: float = 0.5
     # positives per image whose masks are assembled for L_mask (a random subset beyond it, as YOLACT)
     masks_to_train: int = 100
+    # kinds of ignore region (the "ignore" key of iscrowd annotations; planeseg label --training-labels writes
+    # fragments, no_depth, border) whose pixels are background in L_mask and the mask-IoU target; they stay ignored
+    # by matching and the semantic loss. [fragments]: a planar piece under 1 % is no part of the plane around it
+    mask_background: tuple = ()
 
 
 @dataclass(frozen=True)

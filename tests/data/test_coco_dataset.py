@@ -196,3 +196,38 @@ def test_crowd_annotations_become_one_ignore_mask_through_dataset_and_collate(fo
     moved = batch.targets[1].to("cpu")
     assert moved.ignore is not None and torch.equal(moved.ignore, batch.targets[1].ignore)
     assert batch.targets[0].to("cpu").ignore is None
+
+
+def test_kinds_of_ignore_region_made_background_for_masks(folder):
+    """mask_background: the named kinds stay in ``ignore`` and leave ``mask_ignore``, through augmentation too."""
+    def add_crowds(data):
+        a = data["annotations"]
+        a.append({"id": 200, "image_id": 10, "category_id": 1, "iscrowd": 1, "ignore": "fragments",
+                  "segmentation": encode(_rect(30, 40, 0, 2, 0, 40))})
+        a.append({"id": 201, "image_id": 10, "category_id": 1, "iscrowd": 1, "ignore": "no_depth",
+                  "segmentation": encode(_rect(30, 40, 20, 22, 0, 20))})
+        a.append({"id": 202, "image_id": 11, "category_id": 1, "iscrowd": 1, "ignore": "fragments",
+                  "segmentation": encode(_rect(30, 40, 0, 2, 0, 40))})
+        a.append({"id": 203, "image_id": 12, "category_id": 1, "iscrowd": 1,
+                  "segmentation": encode(_rect(30, 40, 0, 10, 0, 10))})  # no kind named
+    _edit(folder, add_crowds)
+    plain = PlaneDataset.from_path(folder, input_size=(30, 40))
+    assert plain.report.ignore_kinds == {"fragments": 2, "no_depth": 1, "": 1}
+    assert all(plain[i].mask_ignore is None for i in range(3))
+    ds = PlaneDataset.from_path(folder, input_size=(30, 40), mask_background=["fragments"])
+    raw = ds.load(0)
+    assert np.array_equal(raw.ignore, _rect(30, 40, 0, 2, 0, 40) | _rect(30, 40, 20, 22, 0, 20))
+    assert np.array_equal(raw.mask_ignore, _rect(30, 40, 20, 22, 0, 20))
+    only = ds.load(1)  # its only region is a fragment: nothing ignored in the mask loss
+    assert only.ignore.sum() == 80 and only.mask_ignore is not None and not only.mask_ignore.any()
+    assert ds.load(2).mask_ignore is None  # no kind to make background: the mask loss uses ``ignore``
+    batch = collate([ds[0], ds[2]])
+    assert torch.equal(batch.targets[0].mask_ignore, torch.from_numpy(raw.mask_ignore))
+    assert batch.targets[1].mask_ignore is None and batch.targets[0].to("cpu").mask_ignore is not None
+    # augmented: both masks move with the image alike (the fragment strip stays outside mask_ignore)
+    aug = PlaneDataset.from_path(folder, input_size=(30, 40), augment=AugmentConfig(), seed=3,
+                                 mask_background=["fragments"])
+    for epoch in range(4):
+        item = aug[(epoch, 0)]
+        assert item.mask_ignore.shape == item.ignore.shape
+        assert not bool((item.mask_ignore & ~item.ignore).any())

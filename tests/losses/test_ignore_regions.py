@@ -8,6 +8,7 @@ import torch
 from toy_planes import tiny_config, write_toy_dataset
 
 from planesegnet.engine.trainer import Trainer
+from planesegnet.errors import PlaneSegError
 from planesegnet.losses import (BACKGROUND, IGNORE, compute_losses, confidence_loss, ignore_anchors, ignore_fraction,
                                 ignore_weighted_targets, match_batch)
 from planesegnet.model.network import NetworkOutput
@@ -170,3 +171,60 @@ def test_training_with_an_all_ignore_image_has_no_nan(tmp_path):
     result = Trainer(cfg, progress=False, log=lambda m: None).train()
     assert result.iterations == 3 and result.skipped_steps == 0
     assert all(math.isfinite(v) for v in result.final_losses.values())
+
+
+class _KindTargets(_Targets):
+    def __init__(self, boxes, masks, ignore, mask_ignore):
+        super().__init__(boxes, masks, ignore)
+        self.mask_ignore = mask_ignore
+
+
+def test_a_kind_of_ignore_region_made_background_for_masks_only():
+    """train.loss.mask_background: the region's pixels count as background in the mask loss (as with no region
+    at all) while matching, the confidence and the semantic loss still ignore them."""
+    anchors = _anchors()
+    ignore = _quadrant()
+    masks = torch.zeros((1, SIZE, SIZE), dtype=torch.bool)
+    masks[0, :, :8] = True
+    masks[0, 24:, :] = True  # an L: its box is the whole image, the region is in the box but off the plane
+    boxes = [[0, 0, SIZE, SIZE]]
+    plain_t, ignore_t = _Targets(boxes, masks), _Targets(boxes, masks, ignore)
+    background_t = _KindTargets(boxes, masks, ignore, torch.zeros_like(ignore))  # every region is background
+    in_region = torch.nonzero(ignore_fraction(cxcywh_to_xyxy(anchors), ignore) >= 0.5).squeeze(1)
+    out = _outputs(anchors, hard=in_region.tolist())
+    matched = match_batch([plain_t.boxes], anchors, ignore_masks=[ignore])
+    kw = dict(proto_stride=4, maskiou_head=None)
+    plain = compute_losses(out, [plain_t], matched, anchors, **kw)
+    masked = compute_losses(out, [ignore_t], matched, anchors, **kw)
+    background = compute_losses(out, [background_t], matched, anchors, **kw)
+    assert torch.equal(background["mask"], plain["mask"]) and not torch.isclose(background["mask"], masked["mask"])
+    assert torch.equal(background["conf"], masked["conf"]) and torch.equal(background["semantic"], masked["semantic"])
+    # half of the region background, half still ignored: the mask loss moves with the background half only
+    half = ignore.clone()
+    half[:16, 24:] = False
+    half_t = _KindTargets(boxes, masks, ignore, half)
+    base = compute_losses(out, [half_t], matched, anchors, **kw)["mask"]
+    for cols, moves in ((slice(4, 6), False), (slice(6, 8), True)):  # prototype columns of x 16-24 and 24-32
+        moved = out._replace(prototypes=out.prototypes.clone())
+        moved.prototypes[0, :4, cols] = 3.0
+        again = compute_losses(moved, [half_t], matched, anchors, **kw)["mask"]
+        assert bool(~torch.isclose(again, base)) == moves
+
+
+def test_training_with_a_kind_of_ignore_region_as_mask_background(tmp_path):
+    data = write_toy_dataset(tmp_path / "data", count=3, seed=4)
+    ann = json.loads((data / "annotations.json").read_text())
+    strip = torch.zeros((96, 128), dtype=torch.bool)
+    strip[:8] = True
+    ann["annotations"].append({"id": 999, "image_id": 1, "category_id": 1, "iscrowd": 1, "ignore": "fragments",
+                               "segmentation": encode(strip.numpy()), "area": int(strip.sum())})
+    (data / "annotations.json").write_text(json.dumps(ann))
+    base = ("train.batch_size=3", "train.max_iters=2", "train.lr=1e-3")
+    misspelt = tiny_config(data, tmp_path / "bad", *base, "train.loss.mask_background=[fragmnets]")
+    with pytest.raises(PlaneSegError, match=r"'fragmnets'.*fragments 1"):
+        Trainer(misspelt, progress=False, log=lambda m: None).train()
+    messages = []
+    cfg = tiny_config(data, tmp_path / "run", *base, "train.loss.mask_background=[fragments]")
+    result = Trainer(cfg, progress=False, log=messages.append).train()
+    assert result.iterations == 2 and all(math.isfinite(v) for v in result.final_losses.values())
+    assert any("fragments (1 regions) are background in the mask loss" in m for m in messages)

@@ -46,7 +46,9 @@ class PlaneSample:
     x2/y2 exclusive); labels (N,) int64 in 1..C; planes (N, 4) float32 [nx, ny, nz, d] camera frame (NaN rows where
     unknown); depth (H, W) float32 metres (0 = missing) or None; content (x1, y1, x2, y2) int: the part of the
     image holding picture content, the rest is padding (the whole image for a source sample); ignore (H, W) bool:
-    where the losses neither reward nor punish anything (iscrowd regions), or None where there is none.
+    where the losses neither reward nor punish anything (iscrowd regions), or None where there is none;
+    mask_ignore (H, W) bool: the mask loss's ignore pixels where they differ from ``ignore`` (some kinds of ignore
+    region are background for masks: ``PlaneDataset(mask_background=...)``), else None.
     """
     image: np.ndarray
     masks: np.ndarray
@@ -58,6 +60,7 @@ class PlaneSample:
     image_id: int = -1
     file_name: str = ""
     ignore: Optional[np.ndarray] = None
+    mask_ignore: Optional[np.ndarray] = None
 
     def __post_init__(self):
         if not self.content:
@@ -300,10 +303,12 @@ def warp_sample(sample: PlaneSample, geometry: Geometry, *, fill=(0, 0, 0), min_
         planes[:, :2] = (planes[:, :2].astype(np.float64) @ geometry.rotation.T).astype(np.float32)
     keep = masks.sum(axis=(1, 2)) >= max(1, min_instance_area_px)
     masks = masks[keep]
-    ignore = None if sample.ignore is None else warp_masks(sample.ignore[None], geometry)[0]
+    ignore, mask_ignore = (None if m is None else warp_masks(m[None], geometry)[0]
+                           for m in (sample.ignore, sample.mask_ignore))
     return PlaneSample(image=out_image, masks=masks, boxes=tight_boxes(masks), labels=sample.labels[keep],
                        planes=planes[keep], depth=depth, content=geometry.content_box(h, w),
-                       image_id=sample.image_id, file_name=sample.file_name, ignore=ignore)
+                       image_id=sample.image_id, file_name=sample.file_name, ignore=ignore,
+                       mask_ignore=mask_ignore)
 
 
 # ---------------------------------------------------------------------------------------------- photometric

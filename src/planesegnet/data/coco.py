@@ -16,7 +16,10 @@ the file and the problem. A malformed annotation *file* (not JSON, no images lis
 Annotations with ``iscrowd: 1`` are *ignore regions*, not planes: their union is carried as one (H, W) ignore mask
 through augmentation and collation, and the losses neither reward nor punish anything inside it
 (``planesegnet.losses``: anchors mostly inside are neither positive nor negative, its pixels leave the mask and
-semantic losses). Only their segmentation is read (no box is needed); an empty one is dropped and counted.
+semantic losses). Only their segmentation (and the kind that ``planeseg label`` writes under ``"ignore"``) is read
+(no box is needed); an empty one is dropped and counted. ``mask_background`` names kinds that are background in
+the mask loss (they stay ignored by matching and the semantic loss): each item then also carries ``mask_ignore``,
+the union of the other kinds (``train.loss.mask_background``, docs/TRAINING.md).
 """
 from __future__ import annotations
 
@@ -52,6 +55,7 @@ class DataReport:
     annotations: int = 0
     annotations_kept: int = 0
     ignore_regions: int = 0  # iscrowd annotations kept as ignore regions
+    ignore_kinds: Counter = field(default_factory=Counter)  # their "ignore" kinds ("" where the file names none)
     skipped: Counter = field(default_factory=Counter)
     examples: list = field(default_factory=list)
 
@@ -84,13 +88,15 @@ class ImageRecord:
     planes: np.ndarray  # (N, 4) float32, NaN rows where the file has no `plane`
     depth_file: str = ""  # the image entry's `depth_file` (planeseg synth writes it), relative to images_dir
     ignore_slice: tuple = (0, 0)  # (start, stop): this image's ignore regions (iscrowd) in the RLE store
+    ignore_kinds: tuple = ()  # the "ignore" kind of each of them ("" where the file names none)
 
 
 @dataclass(frozen=True)
 class TrainItem:
     """One network-input sample. image (3, H, W) float32 normalised (padding exactly 0); boxes (N, 4) float32
     xyxy input pixels; labels (N,) int64; masks (N, H, W) bool; planes (N, 4) float32; depth (H, W) or None;
-    ignore (H, W) bool, the union of the image's ignore regions, or None where it has none."""
+    ignore (H, W) bool, the union of the image's ignore regions, or None where it has none; mask_ignore (H, W)
+    bool, the ignore pixels of the mask loss where they differ from ``ignore`` (``mask_background``), else None."""
     image: torch.Tensor
     boxes: torch.Tensor
     labels: torch.Tensor
@@ -100,6 +106,7 @@ class TrainItem:
     image_id: int
     file_name: str
     ignore: Optional[torch.Tensor] = None
+    mask_ignore: Optional[torch.Tensor] = None
 
 
 @dataclass(frozen=True)
@@ -160,13 +167,16 @@ class PlaneDataset(torch.utils.data.Dataset):
         depth_dir, depth_scale: also load depth (metres = raw / depth_scale): the image entry's ``depth_file``
             (relative to images_dir) where there is one, else ``depth_dir/<stem>.png``.
         check_files: stat every image file when opening (a missing file is then found before training starts).
+        mask_background: kinds of ignore region (their ``"ignore"`` key, e.g. "fragments") whose pixels are
+            background in the mask loss; they stay ignore regions for anchor matching and the semantic loss.
     """
 
     def __init__(self, annotations: Union[str, Path], *, images_dir: Union[str, Path, None] = None,
                  input_size: tuple[int, int] = (550, 550), augment: Optional[AugmentConfig] = None,
                  mean: Sequence[float] = (123.675, 116.28, 103.53), std: Sequence[float] = (58.395, 57.12, 57.375),
                  seed: int = 0, on_error: str = "skip", min_instance_area_px: int = 16,
-                 depth_dir: Union[str, Path, None] = None, depth_scale: float = 1000.0, check_files: bool = True):
+                 depth_dir: Union[str, Path, None] = None, depth_scale: float = 1000.0, check_files: bool = True,
+                 mask_background: Sequence[str] = ()):
         if on_error not in ON_ERROR:
             raise ValueError(f"on_error must be one of {ON_ERROR}, got {on_error!r}")
         self.annotations_path = Path(annotations)
@@ -181,6 +191,7 @@ class PlaneDataset(torch.utils.data.Dataset):
         self.min_instance_area_px = int(min_instance_area_px)
         self.depth_dir = Path(depth_dir) if depth_dir else None
         self.depth_scale = float(depth_scale)
+        self.mask_background = frozenset(str(k) for k in mask_background)
         self.report = DataReport(source=str(self.annotations_path))
         self.records: list[ImageRecord] = self._parse(read_json(self.annotations_path), check_files)
 
@@ -243,7 +254,8 @@ class PlaneDataset(torch.utils.data.Dataset):
                 continue
             if ann.get("iscrowd", 0):
                 if area > 0:
-                    ignore_per_image[img["id"]].append(rle)
+                    kind = ann.get("ignore")
+                    ignore_per_image[img["id"]].append((rle, kind if isinstance(kind, str) else ""))
                 else:
                     self.report.skipped["empty ignore regions"] += 1
                 continue
@@ -282,14 +294,16 @@ class PlaneDataset(torch.utils.data.Dataset):
             depth_file = img.get("depth_file") if isinstance(img.get("depth_file"), str) else ""
             start = len(counts)
             counts.extend(r["counts"] for r, _ in anns)
-            counts.extend(r["counts"] for r in ignores)
+            counts.extend(r["counts"] for r, _ in ignores)
             records.append(ImageRecord(image_id=int(image_id), file_name=img["file_name"], path=path,
                                        width=int(img["width"]), height=int(img["height"]),
                                        rle_slice=(start, start + len(anns)), labels=np.ones(len(anns), np.int64),
                                        planes=planes, depth_file=depth_file,
-                                       ignore_slice=(start + len(anns), len(counts))))
+                                       ignore_slice=(start + len(anns), len(counts)),
+                                       ignore_kinds=tuple(k for _, k in ignores)))
             self.report.annotations_kept += len(anns)
             self.report.ignore_regions += len(ignores)
+            self.report.ignore_kinds.update(k for _, k in ignores)
         self.report.images_kept = len(records)
         if not records:
             raise InputError(f"{src}: no usable image ({self.report.summary()})")
@@ -336,11 +350,12 @@ class PlaneDataset(torch.utils.data.Dataset):
         else:
             masks = np.zeros((0, rec.height, rec.width), bool)
         ignore_rles = self.rles(index, ignore=True)
-        ignore = None
+        ignore = mask_ignore = None
         if ignore_rles:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", DeprecationWarning)
-                ignore = mask_utils.decode(mask_utils.merge(ignore_rles, intersect=False)).astype(bool)  # (H, W)
+            ignore = _union(ignore_rles)
+            if self.mask_background.intersection(rec.ignore_kinds):
+                kept = [r for r, kind in zip(ignore_rles, rec.ignore_kinds) if kind not in self.mask_background]
+                mask_ignore = _union(kept) if kept else np.zeros_like(ignore)
         depth = None
         if self.depth_dir is not None:
             depth_path = (self.images_dir / rec.depth_file if rec.depth_file
@@ -351,7 +366,7 @@ class PlaneDataset(torch.utils.data.Dataset):
                                  f"{rec.width}x{rec.height}")
         return PlaneSample(image=image, masks=masks, boxes=tight_boxes(masks), labels=rec.labels.copy(),
                            planes=rec.planes.copy(), depth=depth, image_id=rec.image_id, file_name=rec.file_name,
-                           ignore=ignore)
+                           ignore=ignore, mask_ignore=mask_ignore)
 
     def rng_for(self, epoch: int, index: int, draw: Optional[int] = None) -> np.random.Generator:
         """The augmentation randomness of one sample: a pure function of (seed, epoch, index), and of ``draw``
@@ -394,8 +409,18 @@ class PlaneDataset(torch.utils.data.Dataset):
                          planes=torch.from_numpy(sample.planes.astype(np.float32)),
                          depth=None if sample.depth is None else torch.from_numpy(sample.depth),
                          image_id=sample.image_id, file_name=sample.file_name,
-                         ignore=None if sample.ignore is None else torch.from_numpy(np.ascontiguousarray(
-                             sample.ignore)))
+                         ignore=_tensor_or_none(sample.ignore), mask_ignore=_tensor_or_none(sample.mask_ignore))
+
+
+def _union(rles: list[dict]) -> np.ndarray:
+    """(H, W) bool union of compressed RLEs."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # pycocotools vs numpy 2, harmless
+        return mask_utils.decode(mask_utils.merge(rles, intersect=False)).astype(bool)
+
+
+def _tensor_or_none(array: Optional[np.ndarray]) -> Optional[torch.Tensor]:
+    return None if array is None else torch.from_numpy(np.ascontiguousarray(array))
 
 
 def write_plane_annotations(path: Union[str, Path], images: Sequence[dict], masks: Sequence[np.ndarray], *,

@@ -15,20 +15,22 @@ class Targets:
 
     boxes (G, 4) float32 xyxy input pixels (tight boxes of the masks); labels (G,) int64 in 1..C;
     masks (G, H, W) bool; planes (G, 4) float32 [nx, ny, nz, d] (NaN rows where unknown); ignore (H, W) bool, the
-    image's ignore regions (iscrowd), or None where it has none.
+    image's ignore regions (iscrowd), or None where it has none; mask_ignore (H, W) bool, the ignore pixels of the
+    mask loss where they differ from ``ignore`` (kinds of region that are background for masks), else None.
     """
     boxes: torch.Tensor
     labels: torch.Tensor
     masks: torch.Tensor
     planes: torch.Tensor
     ignore: Optional[torch.Tensor] = None
+    mask_ignore: Optional[torch.Tensor] = None
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
 
     def _map(self, fn) -> "Targets":
         return Targets(*(None if t is None else fn(t) for t in (self.boxes, self.labels, self.masks, self.planes,
-                                                                 self.ignore)))
+                                                                 self.ignore, self.mask_ignore)))
 
     def to(self, device, non_blocking: bool = False) -> "Targets":
         return self._map(lambda t: t.to(device, non_blocking=non_blocking))
@@ -70,5 +72,6 @@ def collate(items: Sequence[Union[TrainItem, SkippedItem]], *, input_size: Optio
         h, w = input_size if input_size is not None else (0, 0)
         images = torch.zeros((0, 3, h, w))
     return Batch(images=images.contiguous(memory_format=torch.channels_last),
-                 targets=[Targets(it.boxes, it.labels, it.masks, it.planes, it.ignore) for it in kept],
+                 targets=[Targets(it.boxes, it.labels, it.masks, it.planes, it.ignore, it.mask_ignore)
+                          for it in kept],
                  image_ids=[it.image_id for it in kept], skipped=skipped)

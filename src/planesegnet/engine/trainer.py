@@ -32,6 +32,7 @@ import random
 import signal
 import sys
 import time
+from collections import Counter
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from functools import partial
@@ -159,7 +160,8 @@ class Trainer:
         aug = self.tc.augment if (augment and self.tc.augment.enabled) else None
         return PlaneDataset.from_path(path, images_dir=images or None, input_size=(m.input.height, m.input.width),
                                       augment=aug, mean=m.input.mean, std=m.input.std, seed=self.tc.seed,
-                                      on_error=self.tc.on_bad_data, min_instance_area_px=self.tc.min_instance_area_px)
+                                      on_error=self.tc.on_bad_data, min_instance_area_px=self.tc.min_instance_area_px,
+                                      mask_background=self.tc.loss.mask_background if augment else ())
 
     def _training_data(self) -> tuple:
         """-> (dataset, sampler): one dataset in a fixed-size epoch order (train.data a path), or a mixture drawn
@@ -168,13 +170,32 @@ class Trainer:
         if isinstance(tc.data, str):
             dataset = self._dataset(tc.data, tc.images, augment=True)
             self.info(dataset.report.summary())
+            self._check_mask_background([dataset])
             return dataset, EpochBatchSampler(len(dataset), global_batch_size=tc.batch_size, rank=ctx.rank,
                                               world_size=ctx.world_size, seed=tc.seed)
         sources = data_sources(tc.data, tc.images)
         dataset = MixtureDataset([self._dataset(s.annotations, s.images, augment=True) for s in sources], sources)
         self.info(dataset.summary())
+        self._check_mask_background(dataset.datasets)
         return dataset, MixtureBatchSampler(dataset.sizes, dataset.weights, global_batch_size=tc.batch_size,
                                             rank=ctx.rank, world_size=ctx.world_size, seed=tc.seed)
+
+    def _check_mask_background(self, datasets) -> None:
+        """train.loss.mask_background must name kinds of ignore region that the training data has (a misspelt kind
+        would silently change nothing)."""
+        wanted = self.tc.loss.mask_background
+        if not wanted:
+            return
+        found = Counter()
+        for d in datasets:
+            found.update(d.report.ignore_kinds)
+        missing = [k for k in wanted if not found.get(k)]
+        if missing:
+            have = ", ".join(f"{k or '(unnamed)'} {n}" for k, n in sorted(found.items())) or "none"
+            raise PlaneSegError(f"train.loss.mask_background: no ignore region of kind {missing[0]!r} in the training "
+                                f"data (its iscrowd annotations' \"ignore\" kinds: {have})")
+        self.info("train.loss.mask_background: " + ", ".join(f"{k} ({found[k]} regions)" for k in wanted)
+                  + " are background in the mask loss")
 
     def _data_metadata(self, steps: int):
         """The model file's record of its training data: the path, or per dataset its files, weight and draws."""

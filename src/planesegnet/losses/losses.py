@@ -16,6 +16,9 @@ IGNORE (``matching.ignore_anchors``, done by the caller's ``match_batch``), and 
 semantic losses. At a coarser grid a cell is weighted by the fraction of it outside the region, and its soft
 target is the plane's share of that outside part (``ignore_weighted_targets``); cells without ignored pixels have
 weight exactly 1 and their usual target, so an image without ignore regions gives exactly the losses it gave.
+Where a target also has ``mask_ignore`` (kinds of ignore region that are background for masks,
+``train.loss.mask_background``: a fragment of another planar surface is not part of any plane's mask), the mask
+loss and the mask-IoU target use it instead; matching and the semantic loss keep ``ignore``.
 """
 from __future__ import annotations
 
@@ -241,7 +244,7 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
             pick = torch.randperm(n_i, generator=generator, device="cpu")[:masks_to_train].to(device)
             pos_idx = pos_idx[pick]
         gt_idx = matched_idxs[i, pos_idx]
-        ignore, pixel_weights = _ignore_mask(t, device), None
+        ignore, pixel_weights = _ignore_mask(t, device, masks=True), None
         if ignore is None:
             gt_masks = downsample_masks(t.masks.to(device), stride=proto_stride, out_size=(hp, wp))  # (G, Hp, Wp)
         else:
@@ -281,9 +284,13 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
     return losses
 
 
-def _ignore_mask(targets: TargetsLike, device) -> Optional[torch.Tensor]:
-    """The target's ignore mask (H, W) bool on ``device``, or None when it has none (or an empty one)."""
-    ignore = getattr(targets, "ignore", None)
+def _ignore_mask(targets: TargetsLike, device, *, masks: bool = False) -> Optional[torch.Tensor]:
+    """The target's ignore mask (H, W) bool on ``device``, or None when it has none (or an empty one). ``masks``:
+    the one of the mask losses, ``mask_ignore`` where the target has one (some kinds of ignore region are
+    background there, ``train.loss.mask_background``)."""
+    ignore = getattr(targets, "mask_ignore", None) if masks else None
+    if ignore is None:
+        ignore = getattr(targets, "ignore", None)
     if ignore is None or not bool(ignore.any()):
         return None
     return ignore.to(device).bool()
