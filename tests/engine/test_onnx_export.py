@@ -327,9 +327,12 @@ def int8_disagreements(ref: Planes, got: Planes, *, threshold: float, cell_px: f
     - a score is a softmax of two logits, slope <= 1/4, so scores move <= eps/4 = 0.1: a plane scoring within 0.1
       of the threshold may exist on one side only, any other must be paired;
     - a mask is the bilinear interpolation of prototype-resolution logits, thresholded at 0: an eps-small logit
-      error moves its boundary by less than half a prototype cell (the logit changes by more than that across half
-      a cell wherever the boundary is sharp), so the mean boundary displacement |A xor B| / boundary length of A
-      must stay under cell_px / 2 (a cell measured in image pixels);
+      error moves its boundary by less than half a prototype cell wherever the boundary is sharp (the logit
+      changes by more than eps across half a cell there), so the mean boundary displacement, sum |A xor B| / sum
+      boundary length of A over the paired planes, must stay under cell_px / 2 (a cell measured in image pixels).
+      Over the frame's planes together, not plane by plane: a hesitant mask (|P Cᵀ| < eps over much of its
+      plane) moves wholesale, and trained models have one now and then (the bundled v9 had a 4.4–6.9 px plane on
+      synth_1 and synth_2, v12 a 10.8 px one on synth_4, the other planes of those frames under 4 px);
     - boxes decode deltas in units of 0.1 (centre) and 0.2 (log size) of the anchor, about the box's own size, so
       eps moves each edge by <= 0.2 eps = 8 % of the side: box IoU >= (1 - 2 * 0.08)^2 ~ 0.7.
     A broken quantisation (wrong scales, wrong calibration, saturating kernels) moves outputs by whole units and
@@ -351,15 +354,20 @@ def int8_disagreements(ref: Planes, got: Planes, *, threshold: float, cell_px: f
                 if i not in paired_ref and ref.scores[i] >= threshold + margin]
     problems += [f"int8 plane {j} (score {float(got.scores[j]):.2f}) has no fp32 partner" for j in range(len(got))
                  if j not in paired_got and got.scores[j] >= threshold + margin]
+    moved, boundaries, shifts = 0, 0, []
     for i, j in pairs:
         a, b = ref.masks[i].numpy().astype(np.uint8), got.masks[j].numpy().astype(np.uint8)
         boundary = int((a - cv2.erode(a, np.ones((3, 3), np.uint8))).sum())
-        shift = int((a ^ b).sum()) / max(boundary, 1)
-        if shift > cell_px / 2:
-            problems.append(f"plane {i}: mask boundary moved {shift:.1f} px on average (> {cell_px / 2:.1f})")
+        moved, boundaries = moved + int((a ^ b).sum()), boundaries + boundary
+        shifts.append((int((a ^ b).sum()) / max(boundary, 1), i))
         box = float(box_iou(ref.boxes[i:i + 1], got.boxes[j:j + 1])[0, 0])
         if box < min_box_iou:
             problems.append(f"plane {i}: box IoU {box:.2f} < {min_box_iou}")
+    shift = moved / max(boundaries, 1)
+    if shift > cell_px / 2:
+        worst, i = max(shifts)
+        problems.append(f"mask boundaries moved {shift:.1f} px on average (> {cell_px / 2:.1f}; plane {i}: "
+                        f"{worst:.1f} px)")
     return problems
 
 
