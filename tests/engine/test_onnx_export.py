@@ -358,8 +358,9 @@ def int8_disagreements(ref: Planes, got: Planes, *, threshold: float, cell_px: f
     for i, j in pairs:
         a, b = ref.masks[i].numpy().astype(np.uint8), got.masks[j].numpy().astype(np.uint8)
         boundary = int((a - cv2.erode(a, np.ones((3, 3), np.uint8))).sum())
-        moved, boundaries = moved + int((a ^ b).sum()), boundaries + boundary
-        shifts.append((int((a ^ b).sum()) / max(boundary, 1), i))
+        xor = int((a ^ b).sum())
+        moved, boundaries = moved + xor, boundaries + boundary
+        shifts.append((xor / max(boundary, 1), i))
         box = float(box_iou(ref.boxes[i:i + 1], got.boxes[j:j + 1])[0, 0])
         if box < min_box_iou:
             problems.append(f"plane {i}: box IoU {box:.2f} < {min_box_iou}")
