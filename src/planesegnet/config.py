@@ -148,6 +148,9 @@ class LossConfig:
     # fragments, no_depth, border) whose pixels are background in L_mask and the mask-IoU target; they stay ignored
     # by matching and the semantic loss. [fragments]: a planar piece under 1 % is no part of the plane around it
     mask_background: tuple = ()
+    # weight of a Dice loss on the same masks as L_mask (1 − soft Dice inside the ground-truth box, per positive,
+    # divided by N_pos like L_mask); 0: off. It scores a mask as a whole, as the evaluation's IoU does
+    dice_weight: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -147,3 +147,14 @@ def test_training_after_inference_in_the_same_process(toy, tmp_path):
                                 ).predict(np.zeros((96, 128, 3), np.uint8))
     cfg = tiny_config(toy, tmp_path, "train.batch_size=2", "train.max_iters=1")
     assert Trainer(cfg, progress=False, log=lambda m: None).train().iterations == 1
+
+
+def test_dice_term_trains_and_is_logged(toy, tmp_path):
+    cfg = tiny_config(toy, tmp_path / "run", "train.batch_size=2", "train.max_iters=2", "train.log_every=1",
+                      "train.loss.dice_weight=3.0")
+    result = Trainer(cfg, progress=False, log=lambda m: None).train()
+    assert result.iterations == 2 and result.skipped_steps == 0
+    header, *rows = (tmp_path / "run/train_log.csv").read_text().splitlines()
+    column = header.split(",").index("dice")
+    values = [float(r.split(",")[column]) for r in rows]
+    assert len(values) == 2 and all(0.0 < v < math.inf for v in values)

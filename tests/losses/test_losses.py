@@ -4,8 +4,8 @@ import math
 import pytest
 import torch
 
-from planesegnet.losses import (BACKGROUND, IGNORE, box_loss, compute_losses, confidence_loss, downsample_masks,
-                                loss_weights, mask_loss, semantic_loss, weighted_sum)
+from planesegnet.losses import (BACKGROUND, IGNORE, box_loss, compute_losses, confidence_loss, dice_loss,
+                                downsample_masks, loss_weights, mask_loss, semantic_loss, weighted_sum)
 from planesegnet.model.network import NetworkOutput
 
 # numerically sensitive: losses against hand-computed values (vectorised exp/log); `make test` reruns
@@ -72,6 +72,52 @@ def test_mask_loss_bce_inside_box_normalised_by_area():
     assert mask_loss(prototypes, coefficients, target, torch.tensor([[0.0, 0.0, 0.4, 0.4]])).tolist() == [0.0]
 
 
+def sigmoid(x):
+    return 1.0 / (1.0 + math.exp(-x))
+
+
+def test_dice_loss_by_hand():
+    prototypes = torch.ones((2, 2, 1))  # mask logit = coefficient everywhere: p = σ(0.5)
+    coefficients = torch.tensor([[0.5]])
+    target = torch.tensor([[[1.0, 0.0], [0.5, 1.0]]])
+    p = sigmoid(0.5)
+    # whole image: Σpt = p(1 + 0.5 + 1), Σp² = 4p², Σt² = 1 + 0.25 + 1
+    whole = torch.tensor([[0.0, 0.0, 2.0, 2.0]])
+    expected = 1 - 2 * p * 2.5 / (4 * p * p + 2.25)
+    assert dice_loss(prototypes, coefficients, target, whole).tolist() == pytest.approx([expected], rel=1e-6)
+    # the box keeps row 0 only: Σpt = p, Σp² = 2p², Σt² = 1
+    row0 = torch.tensor([[0.0, 0.0, 2.0, 1.0]])
+    expected_row0 = 1 - 2 * p / (2 * p * p + 1)
+    assert dice_loss(prototypes, coefficients, target, row0).tolist() == pytest.approx([expected_row0], rel=1e-6)
+    # a pixel weight of 0 takes the pixel out: weighting out row 1 equals cropping to row 0
+    weights = torch.tensor([[1.0, 1.0], [0.0, 0.0]])
+    assert dice_loss(prototypes, coefficients, target, whole, weights).tolist() == pytest.approx([expected_row0],
+                                                                                              rel=1e-6)
+    # a box with no prototype pixel centre inside gives 0, not NaN
+    assert dice_loss(prototypes, coefficients, target, torch.tensor([[0.0, 0.0, 0.4, 0.4]])).tolist() == [0.0]
+
+
+def test_dice_loss_scores_the_mask_as_a_whole():
+    # the same 4 pixels wrong cost more of a small plane than of a large one (BCE per box pixel: the same)
+    prototypes = torch.zeros((8, 8, 1))
+    prototypes[:, :4] = 1.0  # logit +10 on the left half, -10 on the right
+    coefficients = torch.tensor([[10.0]])
+    prototypes = prototypes * 2 - 1
+    whole = torch.tensor([[0.0, 0.0, 8.0, 8.0]])
+    small, large = torch.zeros((1, 8, 8)), torch.zeros((1, 8, 8))
+    small[0, :2, :4] = 1.0  # 8 pixels; the prediction has 32
+    large[0, :, :4] = 1.0
+    large[0, :1, :4] = 0.0  # 28 pixels; 4 of the predicted 32 wrong
+    d_small = float(dice_loss(prototypes, coefficients, small, whole)[0])
+    d_large = float(dice_loss(prototypes, coefficients, large, whole)[0])
+    assert d_small == pytest.approx(1 - 2 * 8 / (32 + 8), abs=1e-4)
+    assert d_large == pytest.approx(1 - 2 * 28 / (32 + 28), abs=1e-4)
+    # a perfect mask costs (almost) nothing
+    exact = torch.zeros((1, 8, 8))
+    exact[0, :, :4] = 1.0
+    assert float(dice_loss(prototypes, coefficients, exact, whole)[0]) == pytest.approx(0.0, abs=1e-4)
+
+
 def test_semantic_loss():
     logits = torch.tensor([[[[0.0, 1.0]]]])
     targets = torch.tensor([[[[1.0, 0.0]]]])
@@ -80,9 +126,10 @@ def test_semantic_loss():
 
 
 def test_weights_and_sum():
-    cfg = type("L", (), {"alpha": 1.5, "beta": 6.125, "semantic_weight": 1.0, "maskiou_weight": 2.0})
+    cfg = type("L", (), {"alpha": 1.5, "beta": 6.125, "dice_weight": 3.0, "semantic_weight": 1.0,
+                         "maskiou_weight": 2.0})
     w = loss_weights(cfg)
-    assert w == {"conf": 1.0, "box": 1.5, "mask": 6.125, "semantic": 1.0, "maskiou": 2.0}
+    assert w == {"conf": 1.0, "box": 1.5, "mask": 6.125, "dice": 3.0, "semantic": 1.0, "maskiou": 2.0}
     losses = {"conf": torch.tensor(1.0), "box": torch.tensor(2.0), "mask": torch.tensor(0.5)}
     assert float(weighted_sum(losses, w)) == pytest.approx(1 + 3 + 3.0625)
     with pytest.raises(KeyError):
@@ -132,6 +179,12 @@ def test_compute_losses_matches_the_terms():
     halved = compute_losses(out, [t], matched, anchors, proto_stride=4, num_positives=2.0)
     for k in ("conf", "box", "mask"):
         assert _f(halved[k]) == pytest.approx(_f(losses[k]) / 2, rel=1e-6)
+    # the Dice term only when asked for, on the same positive and box as "mask"; the other terms unchanged
+    with_dice = compute_losses(out, [t], matched, anchors, proto_stride=4, negpos_ratio=3, dice=True)
+    assert set(with_dice) == set(losses) | {"dice"}
+    expected_dice = dice_loss(out.prototypes[0], out.coefficients[0, :1], target_p, torch.tensor([[0., 0., 2., 4.]]))
+    assert _f(with_dice["dice"]) == pytest.approx(_f(expected_dice), rel=1e-6)
+    assert all(_f(with_dice[k]) == _f(losses[k]) for k in losses)
     assert _f(halved["semantic"]) == pytest.approx(_f(losses["semantic"]), rel=1e-6)
     sum(losses.values()).backward()
     assert all(x.grad is not None and torch.isfinite(x.grad).all() for x in leaves)

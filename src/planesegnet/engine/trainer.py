@@ -634,7 +634,7 @@ class Trainer:
         losses = compute_losses(out, batch.targets, matched, anchors, proto_stride=net.proto_stride,
                                 negpos_ratio=tc.loss.negpos_ratio, masks_to_train=tc.loss.masks_to_train,
                                 num_positives=num_positives, generator=generator,
-                                maskiou_head=getattr(net, "maskiou", None))
+                                dice=tc.loss.dice_weight > 0, maskiou_head=getattr(net, "maskiou", None))
         total = weighted_sum(losses, weights)
         finite = torch.isfinite(total).to(torch.float64).reshape(1)
         finite = all_reduce_sum(finite, ctx)

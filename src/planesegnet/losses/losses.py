@@ -31,7 +31,7 @@ from ..ops.boxes import crop_masks, encode_boxes
 from ..ops.masks import assemble_mask_logits
 from .matching import IGNORE
 
-LOSS_NAMES = ("conf", "box", "mask", "semantic", "maskiou")
+LOSS_NAMES = ("conf", "box", "mask", "dice", "semantic", "maskiou")
 #: P3, where YOLACT's semantic head sits, is at stride 8 for every backbone
 SEMANTIC_STRIDE = 8
 
@@ -44,8 +44,10 @@ class TargetsLike(Protocol):
 
 
 def loss_weights(loss_cfg) -> dict[str, float]:
-    """{"conf": 1, "box": α, "mask": β, "semantic": semantic_weight, "maskiou": maskiou_weight} from a LossConfig."""
+    """{"conf": 1, "box": α, "mask": β, "dice": dice_weight, "semantic": semantic_weight,
+    "maskiou": maskiou_weight} from a LossConfig."""
     return {"conf": 1.0, "box": float(loss_cfg.alpha), "mask": float(loss_cfg.beta),
+            "dice": float(loss_cfg.dice_weight),
             "semantic": float(loss_cfg.semantic_weight), "maskiou": float(loss_cfg.maskiou_weight)}
 
 
@@ -139,6 +141,27 @@ def mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks
     return weighted.sum(dim=(1, 2)) / inside.sum(dim=(1, 2)).clamp(min=1.0)
 
 
+def dice_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks: torch.Tensor,
+              boxes: torch.Tensor, pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+    """1 − the soft Dice coefficient of each assembled mask σ(P Cᵀ) with its target, inside the ground-truth box.
+
+    The arguments are those of ``mask_loss``. With p = σ(P Cᵀ), t the soft target and w the pixel weight (1 without
+    ``pixel_weights``), summed over the prototype pixels whose centre is inside the box:
+    1 − 2 Σ w p t / (Σ w p² + Σ w t²)  ->  (P,) in [0, 1]; 0 when prediction and target agree exactly, 1 when
+    they do not overlap. Unlike the per-pixel BCE it scores the mask as a whole, as the IoU the evaluation counts
+    does: a mask whose boundary is off by the same pixels loses as much on a small plane as on a large one
+    relatively, and a cautious mask (high precision, low recall) is pulled out as hard as a spilling one is pulled
+    in. A box with no pixel centre, or a pair that is empty everywhere it counts, gives 0.
+    """
+    prob = torch.sigmoid(assemble_mask_logits(prototypes.float(), coefficients.float()))
+    inside = crop_masks(torch.ones_like(prob), boxes.float())
+    w = inside if pixel_weights is None else inside * pixel_weights.float()
+    t = target_masks.float()
+    inter = (w * prob * t).sum(dim=(1, 2))
+    denom = (w * prob * prob).sum(dim=(1, 2)) + (w * t * t).sum(dim=(1, 2))
+    return torch.where(denom > 1e-6, 1.0 - 2.0 * inter / denom.clamp(min=1e-6), torch.zeros_like(denom))
+
+
 def mask_iou_targets(logits: torch.Tensor, target_masks: torch.Tensor, boxes: torch.Tensor,
                      pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
     """The true IoU of each predicted mask, the mask-IoU head's regression target (YOLACT++).
@@ -189,7 +212,7 @@ def semantic_targets(masks: torch.Tensor, labels: torch.Tensor, *, num_classes: 
 # ---------------------------------------------------------------------------------------------- all together
 def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tensor, anchors: torch.Tensor, *,
                    proto_stride: int, negpos_ratio: int = 3, masks_to_train: int = 100,
-                   num_positives: Optional[float] = None,
+                   num_positives: Optional[float] = None, dice: bool = False,
                    generator: Optional[torch.Generator] = None, maskiou_head=None) -> dict[str, torch.Tensor]:
     """The named, normalised, unweighted losses of one batch.
 
@@ -204,6 +227,8 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
     - "mask" uses at most ``masks_to_train`` positives per image (a random subset drawn with ``generator``),
       scaled up by n_pos / n_used so that it estimates the sum over every positive.
     - "semantic" (only when ``out.semantic_logits`` is given) is divided by the batch size.
+    - "dice" (only with ``dice``: ``train.loss.dice_weight`` > 0): ``dice_loss`` of the same positives as "mask",
+      scaled and normalised the same way.
     - "maskiou" (only with a ``maskiou_head``, model/maskiou.py): smooth-L1 between the head's predicted IoU of each
       trained positive's detached mask and its true IoU (``mask_iou_targets``), averaged over those positives.
     """
@@ -232,6 +257,7 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
     # 0 · (one prototype value + one coefficient): keeps ProtoNet and the coefficient branch in the graph even
     # without positives (DDP needs a gradient for every parameter); one element each, so fp16 cannot overflow
     mask_sum = (out.prototypes.reshape(-1)[:1].float().sum() + out.coefficients.reshape(-1)[:1].float().sum()) * 0.0
+    dice_sum = mask_sum.clone() if dice else None
     iou_sum, iou_count = None, 0
     if maskiou_head is not None:  # the same: every parameter of the head in the graph, positives or not
         iou_sum = sum(p.reshape(-1)[:1].sum() for p in maskiou_head.parameters()) * 0.0
@@ -254,6 +280,9 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
         per_instance = mask_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes,
                                  pixel_weights)
         mask_sum = mask_sum + per_instance.sum() * (n_i / pos_idx.numel())
+        if dice:
+            dice_sum = dice_sum + dice_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes,
+                                            pixel_weights).sum() * (n_i / pos_idx.numel())
         if maskiou_head is not None:
             with torch.no_grad():
                 logits = assemble_mask_logits(out.prototypes[i].detach().float(),
@@ -263,6 +292,8 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
             iou_sum = iou_sum + F.smooth_l1_loss(pred, target, reduction="sum", beta=0.1)
             iou_count += int(pos_idx.numel())
     losses["mask"] = mask_sum / normalizer
+    if dice:
+        losses["dice"] = dice_sum / normalizer
     if maskiou_head is not None:
         losses["maskiou"] = iou_sum / max(iou_count, 1)
 
