@@ -1,5 +1,6 @@
 """Stopping at step k and resuming gives exactly the weights of an uninterrupted run of the same length (CPU)."""
 import csv
+import json
 
 import torch
 from toy_planes import tiny_config, write_toy_dataset
@@ -36,3 +37,27 @@ def test_resume_equals_uninterrupted_run(tmp_path):
     # the CSV log has each iteration once, the rows after the checkpoint were not duplicated
     with open(tmp_path / "part" / "train_log.csv") as f:
         assert [int(r["iter"]) for r in csv.DictReader(f)] == [1, 2, 3, 4, 5]
+
+
+def test_resuming_an_older_checkpoint_notes_only_real_changes(tmp_path):
+    """A checkpoint written before a config key existed (here: train.loss.dice_weight, removed from its saved
+    config) resumes without a 'changed config' note while the key keeps its default; a changed value is noted."""
+    data = write_toy_dataset(tmp_path / "data", count=2, seed=2)
+    common = ("train.batch_size=2", "train.max_iters=2", "train.lr=1e-3")
+    part = Trainer(tiny_config(data, tmp_path / "run", *common), stop_at_iter=1, **QUIET).train()
+    ckpt = torch.load(part.checkpoint_path, weights_only=True)
+    saved = json.loads(ckpt["config"])
+    del saved["train"]["loss"]["dice_weight"]
+    ckpt["config"] = json.dumps(saved)
+    torch.save(ckpt, part.checkpoint_path)
+
+    def notes(*extra):
+        messages = []
+        trainer = Trainer(tiny_config(data, tmp_path / "run", *common, *extra), resume=True, progress=False,
+                          log=messages.append)
+        trainer._load_checkpoint(part.checkpoint_path)
+        return [m for m in messages if "resuming with changed" in m]
+
+    assert notes() == []
+    assert notes("train.loss.dice_weight=2.0") == [
+        "note: resuming with changed train.loss: the run is no longer the continuation of the interrupted one"]

@@ -44,7 +44,7 @@ import torch
 import yaml
 from tqdm import tqdm
 
-from ..config import Config, to_dict
+from ..config import Config, from_dict, to_dict
 from ..data.coco import PlaneDataset, resolve_annotations
 from ..data.collate import Batch, collate
 from ..data.mixture import MixtureDataset, data_sources
@@ -320,7 +320,7 @@ class Trainer:
                                 f"{str(e).splitlines()[0] if str(e) else ''})") from None
         if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
             raise PlaneSegError(f"{path}: not a PlaneSegNet training checkpoint")
-        saved = json.loads(ckpt["config"])
+        saved = _with_defaults(json.loads(ckpt["config"]))
         now = to_dict(self.cfg)
         if saved["model"] != now["model"]:
             diff = sorted(k for k in now["model"] if saved["model"].get(k) != now["model"][k])
@@ -687,3 +687,13 @@ def train(cfg: Config, **kwargs) -> TrainResult:
 
 
 __all__ = ["Trainer", "TrainResult", "train", "CHECKPOINT_FORMAT", "peak_memory_mb"]
+
+
+def _with_defaults(saved: dict) -> dict:
+    """A checkpoint's config with the keys added to the package since it was written filled in by their defaults,
+    so that resuming an older run notes only what really changed (a new key left at its default changes nothing).
+    A config the package cannot read any more (a key since removed) is compared as it was saved."""
+    try:
+        return to_dict(from_dict(Config, saved))
+    except (ValueError, TypeError):
+        return saved
