@@ -686,9 +686,6 @@ def train(cfg: Config, **kwargs) -> TrainResult:
     return Trainer(cfg, **kwargs).train()
 
 
-__all__ = ["Trainer", "TrainResult", "train", "CHECKPOINT_FORMAT", "peak_memory_mb"]
-
-
 def _with_defaults(saved: dict) -> dict:
     """A checkpoint's config with the keys added to the package since it was written filled in by their defaults,
     so that resuming an older run notes only what really changed (a new key left at its default changes nothing).
@@ -697,3 +694,6 @@ def _with_defaults(saved: dict) -> dict:
         return to_dict(from_dict(Config, saved))
     except (ValueError, TypeError):
         return saved
+
+
+__all__ = ["Trainer", "TrainResult", "train", "CHECKPOINT_FORMAT", "peak_memory_mb"]

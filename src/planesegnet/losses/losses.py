@@ -148,10 +148,10 @@ def dice_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks
     The arguments are those of ``mask_loss``. With p = σ(P Cᵀ), t the soft target and w the pixel weight (1 without
     ``pixel_weights``), summed over the prototype pixels whose centre is inside the box:
     1 − 2 Σ w p t / (Σ w p² + Σ w t²)  ->  (P,) in [0, 1]; 0 when prediction and target agree exactly, 1 when
-    they do not overlap. Unlike the per-pixel BCE it scores the mask as a whole, as the IoU the evaluation counts
-    does: a mask whose boundary is off by the same pixels loses as much on a small plane as on a large one
-    relatively, and a cautious mask (high precision, low recall) is pulled out as hard as a spilling one is pulled
-    in. A box with no pixel centre, or a pair that is empty everywhere it counts, gives 0.
+    they do not overlap. Unlike the per-pixel BCE, which weighs every box pixel alike, it scores the mask as a
+    whole, as the evaluation's IoU does: the same few wrong pixels cost a small plane more than a large one, and a
+    cautious mask (high precision, low recall) is pulled out as hard as a spilling one is pulled in. A box with no
+    pixel centre, or a pair that is empty everywhere it counts, gives 0.
     """
     prob = torch.sigmoid(assemble_mask_logits(prototypes.float(), coefficients.float()))
     inside = crop_masks(torch.ones_like(prob), boxes.float())
