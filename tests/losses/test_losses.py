@@ -7,6 +7,7 @@ import torch
 from planesegnet.losses import (BACKGROUND, IGNORE, box_loss, compute_losses, confidence_loss, dice_loss,
                                 downsample_masks, loss_weights, mask_loss, semantic_loss, weighted_sum)
 from planesegnet.model.network import NetworkOutput
+from planesegnet.ops.masks import assemble_mask_logits
 
 # numerically sensitive: losses against hand-computed values (vectorised exp/log); `make test` reruns
 # these tests with the kernels capped to AVX2 (Makefile)
@@ -61,15 +62,14 @@ def test_box_loss_smooth_l1():
 
 
 def test_mask_loss_bce_inside_box_normalised_by_area():
-    prototypes = torch.ones((2, 2, 1))  # one prototype of ones: mask logit = coefficient
-    coefficients = torch.tensor([[0.5]])
+    logits = torch.full((1, 2, 2), 0.5)
     target = torch.tensor([[[1.0, 0.0], [0.5, 1.0]]])
     box = torch.tensor([[0.0, 0.0, 2.0, 1.0]])  # prototype pixels of row 0 only
     # BCE(0.5, 1) = softplus(-0.5), BCE(0.5, 0) = softplus(0.5); mean over the 2 pixels in the box
     expected = (softplus(-0.5) + softplus(0.5)) / 2
-    assert mask_loss(prototypes, coefficients, target, box).tolist() == pytest.approx([expected], rel=1e-6)
+    assert mask_loss(logits, target, box).tolist() == pytest.approx([expected], rel=1e-6)
     # a box with no prototype pixel centre inside contributes nothing
-    assert mask_loss(prototypes, coefficients, target, torch.tensor([[0.0, 0.0, 0.4, 0.4]])).tolist() == [0.0]
+    assert mask_loss(logits, target, torch.tensor([[0.0, 0.0, 0.4, 0.4]])).tolist() == [0.0]
 
 
 def sigmoid(x):
@@ -77,45 +77,42 @@ def sigmoid(x):
 
 
 def test_dice_loss_by_hand():
-    prototypes = torch.ones((2, 2, 1))  # mask logit = coefficient everywhere: p = σ(0.5)
-    coefficients = torch.tensor([[0.5]])
+    logits = torch.full((1, 2, 2), 0.5)  # p = σ(0.5) everywhere
     target = torch.tensor([[[1.0, 0.0], [0.5, 1.0]]])
     p = sigmoid(0.5)
     # whole image: Σpt = p(1 + 0.5 + 1), Σp² = 4p², Σt² = 1 + 0.25 + 1
     whole = torch.tensor([[0.0, 0.0, 2.0, 2.0]])
     expected = 1 - 2 * p * 2.5 / (4 * p * p + 2.25)
-    assert dice_loss(prototypes, coefficients, target, whole).tolist() == pytest.approx([expected], rel=1e-6)
+    assert dice_loss(logits, target, whole).tolist() == pytest.approx([expected], rel=1e-6)
     # the box keeps row 0 only: Σpt = p, Σp² = 2p², Σt² = 1
     row0 = torch.tensor([[0.0, 0.0, 2.0, 1.0]])
     expected_row0 = 1 - 2 * p / (2 * p * p + 1)
-    assert dice_loss(prototypes, coefficients, target, row0).tolist() == pytest.approx([expected_row0], rel=1e-6)
+    assert dice_loss(logits, target, row0).tolist() == pytest.approx([expected_row0], rel=1e-6)
     # a pixel weight of 0 takes the pixel out: weighting out row 1 equals cropping to row 0
     weights = torch.tensor([[1.0, 1.0], [0.0, 0.0]])
-    assert dice_loss(prototypes, coefficients, target, whole, weights).tolist() == pytest.approx([expected_row0],
+    assert dice_loss(logits, target, whole, weights).tolist() == pytest.approx([expected_row0],
                                                                                               rel=1e-6)
     # a box with no prototype pixel centre inside gives 0, not NaN
-    assert dice_loss(prototypes, coefficients, target, torch.tensor([[0.0, 0.0, 0.4, 0.4]])).tolist() == [0.0]
+    assert dice_loss(logits, target, torch.tensor([[0.0, 0.0, 0.4, 0.4]])).tolist() == [0.0]
 
 
 def test_dice_loss_scores_the_mask_as_a_whole():
     # the same 4 pixels wrong cost more of a small plane than of a large one (BCE per box pixel: the same)
-    prototypes = torch.zeros((8, 8, 1))
-    prototypes[:, :4] = 1.0  # logit +10 on the left half, -10 on the right
-    coefficients = torch.tensor([[10.0]])
-    prototypes = prototypes * 2 - 1
+    logits = torch.full((1, 8, 8), -10.0)
+    logits[:, :, :4] = 10.0  # logit +10 on the left half, -10 on the right
     whole = torch.tensor([[0.0, 0.0, 8.0, 8.0]])
     small, large = torch.zeros((1, 8, 8)), torch.zeros((1, 8, 8))
     small[0, :2, :4] = 1.0  # 8 pixels; the prediction has 32
     large[0, :, :4] = 1.0
     large[0, :1, :4] = 0.0  # 28 pixels; 4 of the predicted 32 wrong
-    d_small = float(dice_loss(prototypes, coefficients, small, whole)[0])
-    d_large = float(dice_loss(prototypes, coefficients, large, whole)[0])
+    d_small = float(dice_loss(logits, small, whole)[0])
+    d_large = float(dice_loss(logits, large, whole)[0])
     assert d_small == pytest.approx(1 - 2 * 8 / (32 + 8), abs=1e-4)
     assert d_large == pytest.approx(1 - 2 * 28 / (32 + 28), abs=1e-4)
     # a perfect mask costs (almost) nothing
     exact = torch.zeros((1, 8, 8))
     exact[0, :, :4] = 1.0
-    assert float(dice_loss(prototypes, coefficients, exact, whole)[0]) == pytest.approx(0.0, abs=1e-4)
+    assert float(dice_loss(logits, exact, whole)[0]) == pytest.approx(0.0, abs=1e-4)
 
 
 def test_semantic_loss():
@@ -170,7 +167,8 @@ def test_compute_losses_matches_the_terms():
     # box: the anchor equals the box, so the target deltas are 0
     assert _f(losses["box"]) == pytest.approx(_f(box_loss(out.box_deltas[0, :1], torch.zeros(1, 4))))
     target_p = downsample_masks(masks, stride=4, out_size=(4, 4))
-    expected_mask = mask_loss(out.prototypes[0], out.coefficients[0, :1], target_p, torch.tensor([[0., 0., 2., 4.]]))
+    logits = assemble_mask_logits(out.prototypes[0], out.coefficients[0, :1])
+    expected_mask = mask_loss(logits, target_p, torch.tensor([[0., 0., 2., 4.]]))
     assert _f(losses["mask"]) == pytest.approx(_f(expected_mask), rel=1e-6)
     # semantic at stride 8 (2 × 2): left column covered
     sem_t = torch.tensor([[[[1.0, 0.0], [1.0, 0.0]]]])
@@ -182,7 +180,7 @@ def test_compute_losses_matches_the_terms():
     # the Dice term only when asked for, on the same positive and box as "mask"; the other terms unchanged
     with_dice = compute_losses(out, [t], matched, anchors, proto_stride=4, negpos_ratio=3, dice=True)
     assert set(with_dice) == set(losses) | {"dice"}
-    expected_dice = dice_loss(out.prototypes[0], out.coefficients[0, :1], target_p, torch.tensor([[0., 0., 2., 4.]]))
+    expected_dice = dice_loss(logits, target_p, torch.tensor([[0., 0., 2., 4.]]))
     assert _f(with_dice["dice"]) == pytest.approx(_f(expected_dice), rel=1e-6)
     assert all(_f(with_dice[k]) == _f(losses[k]) for k in losses)
     assert _f(halved["semantic"]) == pytest.approx(_f(losses["semantic"]), rel=1e-6)

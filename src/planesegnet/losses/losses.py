@@ -124,25 +124,25 @@ def box_loss(pred_deltas: torch.Tensor, target_deltas: torch.Tensor) -> torch.Te
     return F.smooth_l1_loss(pred_deltas.float(), target_deltas.float(), reduction="sum", beta=1.0)
 
 
-def mask_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks: torch.Tensor,
-              boxes: torch.Tensor, pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+def mask_loss(logits: torch.Tensor, target_masks: torch.Tensor, boxes: torch.Tensor,
+              pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
     """Per-pixel BCE of the assembled masks σ(P Cᵀ), cropped to the ground-truth box, per instance.
 
-    prototypes (Hp, Wp, k), coefficients (P, k), target_masks (P, Hp, Wp) in [0, 1], boxes (P, 4) xyxy of the
+    logits (P, Hp, Wp): the assembled mask logits P Cᵀ (``assemble_mask_logits``), target_masks (P, Hp, Wp) in
+    [0, 1], boxes (P, 4) xyxy of the
     ground truths in *prototype* pixels (input pixels / stride). Returns (P,): the BCE summed over the prototype
     pixels whose centre is inside the box, divided by their number (the box area), so large and small planes
     weigh the same. A box containing no prototype pixel centre gives 0. pixel_weights (Hp, Wp) in [0, 1]: each
     pixel's BCE is scaled by it (0 inside an ignore region); the normaliser stays the box area.
     """
-    logits = assemble_mask_logits(prototypes.float(), coefficients.float())  # (P, Hp, Wp)
-    bce = F.binary_cross_entropy_with_logits(logits, target_masks.float(), reduction="none")
+    bce = F.binary_cross_entropy_with_logits(logits.float(), target_masks.float(), reduction="none")
     inside = crop_masks(torch.ones_like(bce), boxes.float())
     weighted = bce * inside if pixel_weights is None else bce * inside * pixel_weights.float()
     return weighted.sum(dim=(1, 2)) / inside.sum(dim=(1, 2)).clamp(min=1.0)
 
 
-def dice_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks: torch.Tensor,
-              boxes: torch.Tensor, pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
+def dice_loss(logits: torch.Tensor, target_masks: torch.Tensor, boxes: torch.Tensor,
+              pixel_weights: Optional[torch.Tensor] = None) -> torch.Tensor:
     """1 − the soft Dice coefficient of each assembled mask σ(P Cᵀ) with its target, inside the ground-truth box.
 
     The arguments are those of ``mask_loss``. With p = σ(P Cᵀ), t the soft target and w the pixel weight (1 without
@@ -153,7 +153,7 @@ def dice_loss(prototypes: torch.Tensor, coefficients: torch.Tensor, target_masks
     cautious mask (high precision, low recall) is pulled out as hard as a spilling one is pulled in. A box with no
     pixel centre, or a pair that is empty everywhere it counts, gives 0.
     """
-    prob = torch.sigmoid(assemble_mask_logits(prototypes.float(), coefficients.float()))
+    prob = torch.sigmoid(logits.float())
     inside = crop_masks(torch.ones_like(prob), boxes.float())
     w = inside if pixel_weights is None else inside * pixel_weights.float()
     t = target_masks.float()
@@ -277,18 +277,17 @@ def compute_losses(out, targets: Sequence[TargetsLike], matched_idxs: torch.Tens
             gt_masks, pixel_weights = ignore_weighted_targets(t.masks.to(device), ignore, stride=proto_stride,
                                                               out_size=(hp, wp))
         boxes = t.boxes.to(device, torch.float32)[gt_idx] / proto_stride
-        per_instance = mask_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes,
-                                 pixel_weights)
-        mask_sum = mask_sum + per_instance.sum() * (n_i / pos_idx.numel())
+        # assembled once: the BCE, the Dice term and the mask-IoU head's target all read these logits
+        logits = assemble_mask_logits(out.prototypes[i].float(), out.coefficients[i, pos_idx].float())
+        scale = n_i / pos_idx.numel()
+        mask_sum = mask_sum + mask_loss(logits, gt_masks[gt_idx], boxes, pixel_weights).sum() * scale
         if dice:
-            dice_sum = dice_sum + dice_loss(out.prototypes[i], out.coefficients[i, pos_idx], gt_masks[gt_idx], boxes,
-                                            pixel_weights).sum() * (n_i / pos_idx.numel())
+            dice_sum = dice_sum + dice_loss(logits, gt_masks[gt_idx], boxes, pixel_weights).sum() * scale
         if maskiou_head is not None:
+            detached = logits.detach()
             with torch.no_grad():
-                logits = assemble_mask_logits(out.prototypes[i].detach().float(),
-                                              out.coefficients[i, pos_idx].detach().float())
-                target = mask_iou_targets(logits, gt_masks[gt_idx], boxes, pixel_weights)
-            pred = maskiou_head.score(logits, boxes)
+                target = mask_iou_targets(detached, gt_masks[gt_idx], boxes, pixel_weights)
+            pred = maskiou_head.score(detached, boxes)
             iou_sum = iou_sum + F.smooth_l1_loss(pred, target, reduction="sum", beta=0.1)
             iou_count += int(pos_idx.numel())
     losses["mask"] = mask_sum / normalizer
