@@ -61,6 +61,10 @@ class ProtoNetConfig:
     # width of the stride-4 3x3 conv after the upsampling; null = channels (YOLACT). Narrower: a 1x1 reduction
     # at stride 8 first, so the upsampling and the stride-4 conv run narrow (lite: 48, a quarter of the FLOPs)
     post_channels: Optional[int] = None
+    # add a 1x1 projection of the backbone's stride-4 features (C2) to the upsampled features before the stride-4
+    # conv (needs upsample): prototypes get boundary detail that P3, at stride 8, no longer has. The projection
+    # starts at zero, so a model trained without it starts from its old outputs
+    skip_c2: bool = False
 
 
 @dataclass(frozen=True)

@@ -83,3 +83,12 @@ def test_bench_text_and_json_name_the_cpu_and_isa(fake_zen1, capsys):
     assert main(args) == 0
     text = capsys.readouterr().out
     assert "CPU: AMD EPYC 7551 32-Core Processor, vector ISA AVX2" in text and "ONEDNN_MAX_CPU_ISA=AVX2" in text
+
+
+def test_bench_times_the_stages_of_a_protonet_with_the_c2_skip(capsys):
+    # the stage split feeds ProtoNet the backbone's C2 when it has the skip (model.protonet.skip_c2)
+    args = ["bench", "--model", "planesegnet_lite", "--size", "128x96", "--repeats", "1", "--warmup", "0",
+            "--detections", "5", "model.backbone.pretrained=null", "model.protonet.skip_c2=true", "--json"]
+    assert main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert {"backbone", "fpn", "heads_protonet", "network"} <= set(result["ms"])

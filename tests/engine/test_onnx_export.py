@@ -34,6 +34,10 @@ CONFIGS = {
     # rescore=none: see tests/commands/test_cli_export.py (TINY); re-scoring is compared in test_maskiou.py
     "lite": ("planesegnet_lite", ["model.backbone.pretrained=null", "model.input.width=160",
                                   "model.input.height=120", "model.post.rescore=none"], (160, 120)),
+    # ProtoNet with the C2 skip: a fourth backbone output read by the graph
+    "lite_skip": ("planesegnet_lite", ["model.backbone.pretrained=null", "model.input.width=160",
+                                       "model.input.height=120", "model.post.rescore=none",
+                                       "model.protonet.skip_c2=true"], (160, 120)),
     "r50": ("planesegnet_r50", ["model.backbone.pretrained=null", "model.input.width=128",
                                 "model.input.height=96"], (128, 96)),
 }
@@ -60,6 +64,8 @@ def make_lively(model: PlaneSegNet, rgb: np.ndarray) -> PlaneSegNet:
     x, _ = model.preprocess([rgb])
     targets = {net.head.box: 0.3, net.head.cls: 1.5, net.head.coef: 1.5, net.protonet.project: 1.0}
     with torch.no_grad():
+        if net.protonet.skip is not None:  # it starts at zero, which would leave its path untested
+            torch.nn.init.normal_(net.protonet.skip.weight, std=0.5)
         seen = {conv: [] for conv in targets}
         hooks = []
         for conv in targets:  # leaf layers: rescaling one does not change what the others see

@@ -148,6 +148,11 @@ def test_output_shapes_and_channels(name, height, width):
     for feature, channels, h, w in zip(features, backbone.out_channels, sizes(height), sizes(width)):
         assert feature.shape == (2, channels, h, w)
         assert torch.isfinite(feature).all()
+    # the stride-4 tap for ProtoNet's skip: C2 in front, C3..C5 the very tensors of forward
+    with torch.no_grad():
+        c2, *rest = backbone.forward_with_c2(x)
+    assert c2.shape == (2, backbone.c2_channels, -(-height // 4), -(-width // 4))
+    assert all(torch.equal(a, b) for a, b in zip(rest, features)) and len(rest) == 3
 
 
 @pytest.mark.numeric  # float32 in two kernel paths; rerun with kernels capped to AVX2

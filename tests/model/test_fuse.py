@@ -31,6 +31,7 @@ def _close(a: torch.Tensor, b: torch.Tensor) -> None:
 
 @pytest.mark.parametrize("config,overrides,pairs", [
     ("planesegnet_lite", [], 48),
+    ("planesegnet_lite", ["model.protonet.skip_c2=true"], 48),  # the C2 tap and its projection survive fusion
     ("planesegnet_r50", ["model.backbone.name=resnet18", "model.backbone.pretrained=null",
                          "model.input.width=96", "model.input.height=96", "model.fpn.channels=32",
                          "model.protonet.channels=32", "model.head.channels=32"], 20),
@@ -39,6 +40,8 @@ def test_fused_network_gives_the_same_outputs(config, overrides, pairs):
     torch.manual_seed(0)
     model = PlaneSegNet.from_pretrained(config, overrides=overrides)
     _randomise_norms(model.network)
+    if model.network.protonet.skip is not None:
+        torch.nn.init.normal_(model.network.protonet.skip.weight, std=0.5)  # not the no-op it starts as
     assert len(list(conv_bn_pairs(model.network))) == pairs
     h, w = model.input_size
     x = torch.randn(1, 3, h, w)

@@ -100,3 +100,49 @@ def test_rfa_is_added_to_c5_lateral_and_switchable():
     assert all(torch.allclose(p, q) for p, q in zip(with_rfa(c3, c4, c5), b))
     assert isinstance(rfa, ResidualFeatureAugmentation) and rfa.fusion[0].out_channels == 6  # hidden halved
     assert len(rfa.context_convs) == 3 and rfa.ratios == (0.1, 0.2, 0.3)
+
+
+def _lite(*overrides):
+    cfg = load_config("planesegnet_lite", ["model.backbone.pretrained=null", *overrides]).model
+    torch.manual_seed(0)
+    return build_model(cfg).eval()
+
+
+def test_protonet_c2_skip_starts_at_zero_then_changes_only_the_prototypes():
+    plain, skip = _lite(), _lite("model.protonet.skip_c2=true")
+    missing, unexpected = skip.load_state_dict(plain.state_dict(), strict=False)
+    assert sorted(missing) == ["protonet.skip.bias", "protonet.skip.weight"] and not unexpected
+    assert skip.protonet.skip.in_channels == skip.backbone.c2_channels == 24
+    x = torch.randn(1, 3, 96, 128)
+    with torch.no_grad():
+        a, b = plain(x), skip(x)
+        # a model trained without the skip gives exactly its old outputs: the projection starts at zero
+        assert all(torch.equal(u, v) for u, v in zip(a[:4], b[:4]))
+        torch.nn.init.normal_(skip.protonet.skip.weight, std=0.5)
+        c = skip(x)
+    for name in ("box_deltas", "class_logits", "coefficients"):
+        assert torch.equal(getattr(a, name), getattr(c, name)), name
+    assert (c.prototypes - a.prototypes).abs().max() > 1e-3  # the stride-4 features reach the prototypes
+    # ... and they are trained: a loss on the prototypes has a gradient on the zero-initialised projection
+    fresh = _lite("model.protonet.skip_c2=true").train()
+    fresh(x).prototypes.sum().backward()
+    assert fresh.protonet.skip.weight.grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("height,width", [(100, 130), (96, 128)])
+def test_protonet_c2_skip_pads_when_stride_4_is_a_row_short(height, width):
+    # 100 -> C2 25 rows but P3 13 rows, upsampled to 26: the projected C2 is padded, the prototype grid stays 2·P3
+    net = _lite("model.protonet.skip_c2=true")
+    torch.nn.init.normal_(net.protonet.skip.weight, std=0.5)
+    with torch.no_grad():
+        out = net(torch.randn(1, 3, height, width))
+    p3 = net.feature_sizes(height, width)[0]
+    assert out.prototypes.shape[1:3] == (2 * p3[0], 2 * p3[1])
+
+
+def test_protonet_c2_skip_needs_upsampling_and_c2():
+    with pytest.raises(ValueError, match="skip_c2 needs protonet.upsample"):
+        _lite("model.protonet.skip_c2=true", "model.protonet.upsample=false")
+    net = _lite("model.protonet.skip_c2=true")
+    with pytest.raises(ValueError, match="pass the backbone's C2"):
+        net.protonet(torch.randn(1, 96, 12, 16))

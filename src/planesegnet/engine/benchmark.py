@@ -70,7 +70,6 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
                   detections: int = 100, image: np.ndarray | None = None) -> dict:
     """Time the stages of ``model`` on one width × height image (letterboxed to the model's input size)."""
     from ..ops.letterbox import Letterbox
-    from ..ops.masks import assemble_mask_logits, paste_masks
     from ..ops.nms import fast_feature_nms, fast_nms
     from ..ops.postprocess import Detections
 
@@ -90,11 +89,13 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
     with torch.inference_mode():
         ms["preprocess"] = _summary(_timeit(lambda: model.preprocess([image]), repeats=repeats, warmup=warmup))
         if split_stages:
-            feats = net.backbone(x)
-            ms["backbone"] = _summary(_timeit(lambda: net.backbone(x), repeats=repeats, warmup=warmup))
+            skip = getattr(net.protonet, "skip", None) is not None  # ProtoNet reads C2 too
+            trunk = net.backbone.forward_with_c2 if skip else net.backbone
+            c2, *feats = trunk(x) if skip else (None, *trunk(x))
+            ms["backbone"] = _summary(_timeit(lambda: trunk(x), repeats=repeats, warmup=warmup))
             pyramid = net.fpn(*feats)
             ms["fpn"] = _summary(_timeit(lambda: net.fpn(*feats), repeats=repeats, warmup=warmup))
-            ms["heads_protonet"] = _summary(_timeit(lambda: (net.head(pyramid), net.protonet(pyramid[0])),
+            ms["heads_protonet"] = _summary(_timeit(lambda: (net.head(pyramid), net.protonet(pyramid[0], c2)),
                                                     repeats=repeats, warmup=warmup))
         out = net(x)
         ms["network"] = _summary(_timeit(lambda: net(x), repeats=repeats, warmup=warmup))

@@ -23,11 +23,16 @@ class ProtoNet(nn.Module):
     narrower one is preceded by a 1×1 reduction at stride 8 (``reduce``), so the upsampling and the stride-4 conv
     both run at the narrow width: at 48 of 96 channels the stride-4 part costs a quarter of the FLOPs.
 
-    forward: (B, C, H3, W3) -> (B, Hp, Wp, k)   (channels last: rows of P in M = σ(P Cᵀ))
+    ``skip_channels``: the channels of the backbone's stride-4 features C2; a 1×1 conv (``skip``) projects them to
+    the upsampled width and adds them before the stride-4 conv, so the prototypes see the image at stride 4 and not
+    only P3 upsampled. It starts at zero (weights and bias): the network's outputs are unchanged until it learns.
+
+    forward: (B, C, H3, W3)[, C2 (B, skip_channels, H2, W2)] -> (B, Hp, Wp, k)   (channels last: rows of P in
+    M = σ(P Cᵀ)); Hp, Wp = 2·H3, 2·W3 with upsample (C2, ⌈H/4⌉ a row or column fewer for some sizes, is padded)
     """
 
     def __init__(self, in_channels: int, *, channels: int = 256, num_convs: int = 3, num_prototypes: int = 32,
-                 upsample: bool = True, post_channels: int | None = None):
+                 upsample: bool = True, post_channels: int | None = None, skip_channels: int | None = None):
         super().__init__()
         self.pre, c = conv_tower(in_channels, channels, num_convs)
         self.upsample = upsample
@@ -39,13 +44,33 @@ class ProtoNet(nn.Module):
                                   nn.ReLU(inplace=True)) if upsample else None
         self.project = nn.Conv2d(post_channels if upsample else c, num_prototypes, 1)
         self.stride_factor = 2 if upsample else 1
+        self.skip = None
+        if skip_channels is not None:
+            if not upsample:
+                raise ValueError("protonet.skip_c2 needs protonet.upsample: the stride-4 features join the "
+                                 "upsampled ones")
+            self.skip = nn.Conv2d(skip_channels, post_channels, 1)
+            self.zero_skip()
 
-    def forward(self, p3: torch.Tensor) -> torch.Tensor:
+    def zero_skip(self) -> None:
+        """Start the C2 projection at zero, so that the prototypes are those of P3 alone."""
+        nn.init.zeros_(self.skip.weight)
+        nn.init.zeros_(self.skip.bias)
+
+    def forward(self, p3: torch.Tensor, c2: torch.Tensor | None = None) -> torch.Tensor:
         x = self.pre(p3)
         if self.upsample:
             if self.reduce is not None:
                 x = self.reduce(x)
             x = F.interpolate(x, size=(x.shape[-2] * 2, x.shape[-1] * 2), mode="bilinear", align_corners=False)
+            if self.skip is not None:
+                if c2 is None:
+                    raise ValueError("this ProtoNet has a C2 skip (protonet.skip_c2): pass the backbone's C2")
+                s = self.skip(c2)
+                pad_h, pad_w = x.shape[-2] - s.shape[-2], x.shape[-1] - s.shape[-1]
+                if pad_h or pad_w:  # ⌈H/4⌉ can be one less than 2·⌈H/8⌉
+                    s = F.pad(s, (0, pad_w, 0, pad_h))
+                x = x + s
             x = self.post(x)
         x = F.relu(self.project(x))
         return x.permute(0, 2, 3, 1)  # (B, k, Hp, Wp) -> (B, Hp, Wp, k)

@@ -49,14 +49,17 @@ class PlaneSegModel(nn.Module):
         # prototype stride in input pixels: P3 is stride 8, ProtoNet may upsample ×2
         self.proto_stride = 8 // protonet.stride_factor
 
-    def features(self, images: torch.Tensor) -> list[torch.Tensor]:
-        """images (B, 3, H, W) -> [P3..P7]"""
-        return self.fpn(*self.backbone(images))
+    def features(self, images: torch.Tensor) -> tuple[list[torch.Tensor], Optional[torch.Tensor]]:
+        """images (B, 3, H, W) -> ([P3..P7], C2 for ProtoNet's skip or None when it has none)"""
+        if self.protonet.skip is None:
+            return self.fpn(*self.backbone(images)), None
+        c2, *c345 = self.backbone.forward_with_c2(images)
+        return self.fpn(*c345), c2
 
     def forward(self, images: torch.Tensor) -> NetworkOutput:
-        pyramid = self.features(images)
+        pyramid, c2 = self.features(images)
         box, cls, coef = self.head(pyramid)
-        proto = self.protonet(pyramid[0])
+        proto = self.protonet(pyramid[0], c2)
         semantic = self.semantic_head(pyramid[0]) if (self.training and self.semantic_head is not None) else None
         return NetworkOutput(box, cls, coef, proto, semantic)
 
@@ -101,7 +104,8 @@ def build_model(cfg: ModelConfig) -> PlaneSegModel:
     fpn = FPN(tuple(backbone.out_channels), cfg.fpn.channels, rfa=cfg.fpn.rfa, rfa_ratios=cfg.fpn.rfa_ratios)
     protonet = ProtoNet(cfg.fpn.channels, channels=cfg.protonet.channels, num_convs=cfg.protonet.num_convs,
                         num_prototypes=cfg.protonet.num_prototypes, upsample=cfg.protonet.upsample,
-                        post_channels=cfg.protonet.post_channels)
+                        post_channels=cfg.protonet.post_channels,
+                        skip_channels=backbone.c2_channels if cfg.protonet.skip_c2 else None)
     head = PredictionHead(cfg.fpn.channels, channels=h.channels, num_convs=h.num_convs, num_anchors=num_anchors,
                           num_classes=cfg.num_classes, num_prototypes=cfg.protonet.num_prototypes)
     semantic = SemanticHead(cfg.fpn.channels, cfg.num_classes) if cfg.semantic_head else None
@@ -115,6 +119,8 @@ def build_model(cfg: ModelConfig) -> PlaneSegModel:
             nn.init.normal_(conv.weight, std=0.01)
         # background prior: start with a plane confidence of ~1 % so the many easy negatives don't dominate
         head.cls.bias.view(num_anchors, cfg.num_classes + 1)[:, 0] = 4.6
+    if protonet.skip is not None:
+        protonet.zero_skip()  # _init_new_layers drew it like the others
     return PlaneSegModel(backbone=backbone, fpn=fpn, protonet=protonet, head=head, semantic_head=semantic,
                          maskiou=maskiou,
                          anchor_sizes=h.anchor_sizes, scales_per_octave=h.scales_per_octave,

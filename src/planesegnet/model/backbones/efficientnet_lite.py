@@ -40,6 +40,8 @@ LITE0_STAGES = (
 )
 # Blocks whose outputs are C3 (stride 8, 40 ch), C4 (stride 16, 112 ch), C5 (stride 32, 320 ch).
 LITE0_TAPS = (4, 10, 15)
+# The block whose output is C2 (stride 4, 24 ch): the last of the second stage.
+LITE0_C2_TAP = 2
 _BN_MOMENTUM = 0.01  # TensorFlow's decay 0.99 in PyTorch's convention
 _BN_EPS = 1e-3
 
@@ -86,10 +88,12 @@ class EfficientNetLite0(nn.Module):
             deletes them afterwards (1.6 M of the 4.65 M parameters).
 
     Shapes: (B, 3, H, W) ImageNet-normalised → C3 (B, 40, H/8, W/8), C4 (B, 112, H/16, W/16),
-    C5 (B, 320, H/32, W/32), divisions rounded up (H = 240 → 30, 15, 8).
+    C5 (B, 320, H/32, W/32), divisions rounded up (H = 240 → 30, 15, 8). ``forward_with_c2`` adds C2
+    (B, 24, H/4, W/4) in front.
     """
 
     out_channels = (40, 112, 320)
+    c2_channels = 24
 
     def __init__(self, *, with_classifier: bool = False):
         super().__init__()
@@ -143,6 +147,11 @@ class EfficientNetLite0(nn.Module):
         """(B, 3, H, W) → (C3, C4, C5), see the class docstring."""
         features, _ = self._trunk(x, LITE0_TAPS)
         return features[0], features[1], features[2]
+
+    def forward_with_c2(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(B, 3, H, W) → (C2, C3, C4, C5): C2 (B, 24, H/4, W/4) as well, the output of ``_blocks.2``."""
+        features, _ = self._trunk(x, (LITE0_C2_TAP, *LITE0_TAPS))
+        return tuple(features)
 
     def classify(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) ImageNet-normalised → (B, 1000) ImageNet logits (inference; needs the classifier)."""

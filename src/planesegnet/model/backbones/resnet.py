@@ -97,6 +97,7 @@ class ResNet(nn.Module):
 
     Shapes: (B, 3, H, W) → C3 (B, 128·e, H/8, W/8), C4 (B, 256·e, H/16, W/16), C5 (B, 512·e, H/32, W/32),
     e = block.expansion, each division rounded up as conv arithmetic with padding does (H = 550 → 69, 35, 18).
+    ``forward_with_c2`` adds C2 (B, 64·e, H/4, W/4) in front.
     """
 
     def __init__(self, block: type, layers: tuple, *, dcn_stages: tuple = (), dcn_interval: int = 3,
@@ -121,6 +122,7 @@ class ResNet(nn.Module):
             setattr(self, STAGE_LAYERS[stage], self._make_layer(block, planes, blocks, stride=stride,
                                                                 dcn_interval=interval))
         self.out_channels = tuple(w * block.expansion for w in widths[1:])
+        self.c2_channels = widths[0] * block.expansion
         self._init_weights(zero_init_residual)
 
     def _make_layer(self, block: type, planes: int, blocks: int, *, stride: int,
@@ -158,12 +160,15 @@ class ResNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(B, 3, H, W) ImageNet-normalised → (C3, C4, C5), see the class docstring."""
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        x = self.layer1(x)
-        c3 = self.layer2(x)
+        return self.forward_with_c2(x)[1:]
+
+    def forward_with_c2(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """(B, 3, H, W) → (C2, C3, C4, C5): C2 (B, 64·e, H/4, W/4) as well, the output of ``layer1``."""
+        c2 = self.layer1(self.maxpool(self.relu(self.bn1(self.conv1(x)))))
+        c3 = self.layer2(c2)
         c4 = self.layer3(c3)
         c5 = self.layer4(c4)
-        return c3, c4, c5
+        return c2, c3, c4, c5
 
 
 RESNET_SPECS = {
