@@ -84,15 +84,13 @@ def run_benchmark(model, *, width: int, height: int, repeats: int = 10, warmup: 
     # the onnx runtime's network is one graph: backbone / fpn / heads_protonet cannot be timed apart there and
     # are left out of "ms"; "network" is the whole graph in both runtimes
     runtime = getattr(model, "runtime", "torch")
-    split_stages = all(hasattr(net, part) for part in ("backbone", "fpn", "head", "protonet"))
+    split_stages = all(hasattr(net, part) for part in ("trunk", "fpn", "head", "protonet"))
 
     with torch.inference_mode():
         ms["preprocess"] = _summary(_timeit(lambda: model.preprocess([image]), repeats=repeats, warmup=warmup))
         if split_stages:
-            skip = getattr(net.protonet, "skip", None) is not None  # ProtoNet reads C2 too
-            trunk = net.backbone.forward_with_c2 if skip else net.backbone
-            c2, *feats = trunk(x) if skip else (None, *trunk(x))
-            ms["backbone"] = _summary(_timeit(lambda: trunk(x), repeats=repeats, warmup=warmup))
+            c2, feats = net.trunk(x)  # c2: ProtoNet's skip input, or None
+            ms["backbone"] = _summary(_timeit(lambda: net.trunk(x), repeats=repeats, warmup=warmup))
             pyramid = net.fpn(*feats)
             ms["fpn"] = _summary(_timeit(lambda: net.fpn(*feats), repeats=repeats, warmup=warmup))
             ms["heads_protonet"] = _summary(_timeit(lambda: (net.head(pyramid), net.protonet(pyramid[0], c2)),

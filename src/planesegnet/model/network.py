@@ -49,11 +49,16 @@ class PlaneSegModel(nn.Module):
         # prototype stride in input pixels: P3 is stride 8, ProtoNet may upsample ×2
         self.proto_stride = 8 // protonet.stride_factor
 
+    def trunk(self, images: torch.Tensor) -> tuple[Optional[torch.Tensor], list[torch.Tensor]]:
+        """images (B, 3, H, W) -> (C2 for ProtoNet's skip, or None when it has none; [C3, C4, C5])"""
+        if self.protonet.skip is None:
+            return None, list(self.backbone(images))
+        c2, *c345 = self.backbone.forward_with_c2(images)
+        return c2, c345
+
     def features(self, images: torch.Tensor) -> tuple[list[torch.Tensor], Optional[torch.Tensor]]:
         """images (B, 3, H, W) -> ([P3..P7], C2 for ProtoNet's skip or None when it has none)"""
-        if self.protonet.skip is None:
-            return self.fpn(*self.backbone(images)), None
-        c2, *c345 = self.backbone.forward_with_c2(images)
+        c2, c345 = self.trunk(images)
         return self.fpn(*c345), c2
 
     def forward(self, images: torch.Tensor) -> NetworkOutput:

@@ -5,8 +5,8 @@
     backbone.out_channels                  # (512, 1024, 2048)
 
 Every backbone has ``forward(x) -> (C3, C4, C5)`` and ``out_channels: tuple[int, int, int]``, and
-``forward_with_c2(x) -> (C2, C3, C4, C5)`` with ``c2_channels`` (stride 4, for ProtoNet's ``skip_c2``). Spatial sizes are
-standard conv arithmetic with padding: each stride-2 layer maps n → ⌈n/2⌉ (H = 240 → C5 8; H = 550 → 69, 35, 18).
+``forward_with_c2(x) -> (C2, C3, C4, C5)`` with ``c2_channels`` (stride 4, for ProtoNet's ``skip_c2``). Spatial
+sizes are standard conv arithmetic with padding: each stride-2 layer maps n → ⌈n/2⌉ (H = 240 → C5 8; H = 550 → 69, 35, 18).
 """
 from __future__ import annotations
 
