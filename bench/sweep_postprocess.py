@@ -101,10 +101,7 @@ class GuidedPaste:
             if x2 <= x1 or y2 <= y1:
                 continue
             x1, y1, x2, y2 = max(0, x1 - m), max(0, y1 - m), min(w, x2 + m), min(h, y2 + m)
-            inverse = np.array([[step_x, 0.0, (x1 + 0.5) * step_x - 0.5],
-                                [0.0, step_y, (y1 + 0.5) * step_y - 0.5]], dtype=np.float64)
-            crop = cv2.warpAffine(logits[i], inverse, (x2 - x1, y2 - y1),
-                                  flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+            crop = mask_ops.upsample_crop(logits[i], (x1, y1, x2, y2), step_y, step_x)
             soft = (1.0 / (1.0 + np.exp(-crop))).astype(np.float32)
             out[i, y1:y2, x1:x2] = guided_filter(grey[y1:y2, x1:x2], soft, self.radius, self.eps) > threshold
         return torch.from_numpy(out)
@@ -180,7 +177,8 @@ def main() -> int:
         print(json.dumps({"images": len(ids), "rescore": base.rescore, "rows": rows}))
         return 0
     print(f"{len(ids)} images, re-scoring {base.rescore}; AP in %")
-    print("| suppression | box IoU | mask IoU (order) or refinement | mask threshold | box AP50 | mask AP50 | mask AP |")
+    print("| suppression | box IoU | mask IoU (order) or refinement | mask threshold "
+          "| box AP50 | mask AP50 | mask AP |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         mask = f"{r['mask_iou']} ({r['order']})" if "mask_iou" in r else ""

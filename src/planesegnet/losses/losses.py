@@ -129,10 +129,11 @@ def mask_loss(logits: torch.Tensor, target_masks: torch.Tensor, boxes: torch.Ten
     """Per-pixel BCE of the assembled masks σ(P Cᵀ), cropped to the ground-truth box, per instance.
 
     logits (P, Hp, Wp): the assembled mask logits P Cᵀ (``assemble_mask_logits``), target_masks (P, Hp, Wp) in
-    [0, 1], boxes (P, 4) xyxy of the ground truths in *prototype* pixels (input pixels / stride). Returns (P,): the BCE summed over the prototype
-    pixels whose centre is inside the box, divided by their number (the box area), so large and small planes
-    weigh the same. A box containing no prototype pixel centre gives 0. pixel_weights (Hp, Wp) in [0, 1]: each
-    pixel's BCE is scaled by it (0 inside an ignore region); the normaliser stays the box area.
+    [0, 1], boxes (P, 4) xyxy of the ground truths in *prototype* pixels (input pixels / stride). Returns (P,):
+    the BCE summed over the prototype pixels whose centre is inside the box, divided by their number (the box
+    area), so large and small planes weigh the same. A box containing no prototype pixel centre gives 0.
+    pixel_weights (Hp, Wp) in [0, 1]: each pixel's BCE is scaled by it (0 inside an ignore region); the
+    normaliser stays the box area.
     """
     bce = F.binary_cross_entropy_with_logits(logits.float(), target_masks.float(), reduction="none")
     inside = crop_masks(torch.ones_like(bce), boxes.float())

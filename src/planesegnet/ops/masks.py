@@ -81,8 +81,6 @@ def paste_masks(mask_logits: torch.Tensor, boxes: torch.Tensor, *, image_size: t
     """
     if mask_logits.device.type != "cpu":
         return paste_masks_reference(mask_logits, boxes, image_size=image_size, step=step, threshold=threshold)
-    import cv2
-
     step_y, step_x = _steps(step)
     n = mask_logits.shape[0]
     h, w = image_size
@@ -92,13 +90,22 @@ def paste_masks(mask_logits: torch.Tensor, boxes: torch.Tensor, *, image_size: t
     for i, (x1, y1, x2, y2) in enumerate(zip(*_box_pixel_ranges(boxes, h, w))):
         if x2 <= x1 or y2 <= y1:
             continue
-        # inverse map: crop pixel (u, v) -> source ((x1 + u + 0.5)·step - 0.5, (y1 + v + 0.5)·step - 0.5)
-        inverse = np.array([[step_x, 0.0, (x1 + 0.5) * step_x - 0.5],
-                            [0.0, step_y, (y1 + 0.5) * step_y - 0.5]], dtype=np.float64)
-        crop = cv2.warpAffine(logits[i], inverse, (x2 - x1, y2 - y1),
-                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        crop = upsample_crop(logits[i], (x1, y1, x2, y2), step_y, step_x)
         np.greater(crop, cut, out=out[i, y1:y2, x1:x2])  # straight into the mask: no temporary bool crop
     return torch.from_numpy(out)
+
+
+def upsample_crop(logits: np.ndarray, window: tuple[int, int, int, int], step_y: float, step_x: float) -> np.ndarray:
+    """The image pixels x1 <= x < x2, y1 <= y < y2 of one (Hp, Wp) float32 logit map, bilinear with half-pixel
+    centres (OpenCV warpAffine, edges replicated): (y2 - y1, x2 - x1) float32."""
+    import cv2
+
+    x1, y1, x2, y2 = window
+    # inverse map: crop pixel (u, v) -> source ((x1 + u + 0.5)·step - 0.5, (y1 + v + 0.5)·step - 0.5)
+    inverse = np.array([[step_x, 0.0, (x1 + 0.5) * step_x - 0.5],
+                        [0.0, step_y, (y1 + 0.5) * step_y - 0.5]], dtype=np.float64)
+    return cv2.warpAffine(logits, inverse, (x2 - x1, y2 - y1),
+                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
 
 
 def paste_masks_reference(mask_logits: torch.Tensor, boxes: torch.Tensor, *, image_size: tuple[int, int],
